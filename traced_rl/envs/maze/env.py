@@ -1,0 +1,373 @@
+"""`MazeEnv`: a batched, tensor-native MiniGrid maze as a TorchRL ``EnvBase``.
+
+All ``num_envs`` slots step together with tensor ops (no Python loop over envs), on
+CPU or CUDA. Dynamics, reward and observation follow MiniGrid 3.x (the tests check
+them against gymnasium's ``minigrid`` package):
+
+* actions: 0 left, 1 right, 2 forward, 3 pickup, 4 drop, 5 toggle, 6 done; only the
+  first three act; forward into a wall is a no-op, forward onto the goal ends the
+  episode (``terminated``) with reward ``1 - 0.9 * step_count / max_steps``;
+* ``truncated`` once ``step_count >= max_steps`` (as MiniGrid, also on the step that
+  reaches the goal);
+* ``image``: ``uint8[V, V, 3]`` egocentric view in MiniGrid's ``(type, colour, state)``
+  encoding and axis order (``image[x, y]``, agent at ``[V // 2, V - 1]`` looking towards
+  ``y = 0``): unseen (0,0,0), empty (1,0,0), wall (2,5,0), goal (8,1,0); cells outside
+  the grid are walls; the agent's own cell reads empty. Walls are see-through unless
+  ``occlusion=True`` (MiniGrid's ``see_through_walls=False`` visibility rule);
+* ``direction``: int64 in 0..3 (0 east, 1 south, 2 west, 3 north), as MiniGrid's
+  ``obs["direction"]``; one-hot it in the policy if you need to;
+* ``level_id``: int64 id of the level in each slot, so scores can be attributed.
+
+Levels go in through reset keyword arguments::
+
+    env.reset(levels=MazeLevel[n], level_ids=tensor[n])             # all slots (n = num_envs)
+    env.reset(TensorDict({"_reset": mask}, [num_envs]), levels=...)  # only the masked slots
+
+and TorchRL's auto-reset after ``done`` (which only passes ``_reset``) restarts the *same*
+level in that slot ("AutoReplay"). Until levels are loaded the env plays empty rooms
+drawn from its seed (:class:`~traced_rl.envs.maze.generators.EmptyRoomGenerator`).
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data.tensor_specs import Binary, Bounded, Categorical, Composite, Unbounded
+from torchrl.envs.common import EnvBase
+
+from traced_rl.envs.maze.generators import EmptyRoomGenerator
+from traced_rl.envs.maze.level import DIR_TO_VEC, MazeLevel
+
+__all__ = ["MazeEnv", "NUM_ACTIONS", "Actions"]
+
+NUM_ACTIONS = 7
+
+
+class Actions:
+    """MiniGrid's action ids."""
+
+    left, right, forward, pickup, drop, toggle, done = range(7)
+
+
+# cell codes in the padded grid, and their MiniGrid (type, colour, state) encoding
+_EMPTY, _WALL, _GOAL, _UNSEEN = 0, 1, 2, 3
+_ENCODING = torch.tensor([[1, 0, 0], [2, 5, 0], [8, 1, 0], [0, 0, 0]], dtype=torch.uint8)
+
+
+def _view_offsets(view_size: int) -> torch.Tensor:
+    """World offsets ``(dx, dy)`` of view cell ``[i, j]`` for each direction: ``int64[4, V, V, 2]``.
+
+    View cell ``(i, j)`` lies ``V - 1 - j`` cells ahead of the agent and ``i - V // 2``
+    cells to its right (MiniGrid's slice + rotate, written as one formula).
+    """
+    v = view_size
+    i = torch.arange(v).view(v, 1, 1)
+    j = torch.arange(v).view(1, v, 1)
+    out = []
+    for d in range(4):
+        fwd, right = DIR_TO_VEC[d], DIR_TO_VEC[(d + 1) % 4]
+        out.append(fwd * (v - 1 - j) + right * (i - v // 2))
+    return torch.stack(out)
+
+
+class MazeEnv(EnvBase):
+    """Batched MiniGrid-style maze with levels loaded through ``reset``.
+
+    Args:
+        num_envs: number of slots, the env's ``batch_size = [num_envs]``.
+        size: grid side including the border (15 = 13x13 interior), or ``(height, width)``;
+            one size per env instance, up to 101.
+        view_size: side of the egocentric view (odd, >= 3). Default 5.
+        max_steps: episode step limit. Default 250 (the paper's training mazes).
+        occlusion: walls block sight (MiniGrid ``see_through_walls=False``). Default False.
+        randomize_start_dir: draw a uniform start direction whenever a level is loaded (the
+            reference code does this); auto-replays keep the drawn direction. Default False:
+            the level's own ``agent_dir`` is used, so a replay is an exact replay.
+        device: where state and outputs live.
+        seed: seed of the env's ``torch.Generator`` (default levels, start directions).
+    """
+
+    batch_locked = True
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        size: int | tuple[int, int] = 15,
+        *,
+        view_size: int = 5,
+        max_steps: int = 250,
+        occlusion: bool = False,
+        randomize_start_dir: bool = False,
+        device: torch.device | str = "cpu",
+        seed: int | None = None,
+    ):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        h, w = (size, size) if isinstance(size, int) else tuple(size)
+        if not (3 <= h <= 101 and 3 <= w <= 101):
+            raise ValueError(f"size must be within 3..101 per side, got {h}x{w}")
+        if view_size < 3 or view_size % 2 == 0:
+            raise ValueError(f"view_size must be odd and >= 3, got {view_size}")
+        if max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+        super().__init__(device=device, batch_size=torch.Size([num_envs]))
+        self.num_envs = num_envs
+        self.height, self.width = h, w
+        self.view_size = view_size
+        self.max_steps = max_steps
+        self.occlusion = occlusion
+        self.randomize_start_dir = randomize_start_dir
+        self._pad = view_size - 1
+        self._padded_w = w + 2 * self._pad
+        dev = self.device
+
+        self._view_off = _view_offsets(view_size).to(dev)
+        self._dir_vec = DIR_TO_VEC.to(dev)
+        self._encoding = _ENCODING.to(dev)
+        self._arange = torch.arange(num_envs, device=dev)
+        self._make_specs()
+
+        n = num_envs
+        self._cells = torch.zeros(n, (h + 2 * self._pad) * self._padded_w, dtype=torch.uint8, device=dev)
+        self._walls = torch.zeros(n, h, w, dtype=torch.bool, device=dev)
+        self._start_pos = torch.zeros(n, 2, dtype=torch.int64, device=dev)
+        self._start_dir = torch.zeros(n, dtype=torch.int64, device=dev)
+        self._goal = torch.zeros(n, 2, dtype=torch.int64, device=dev)
+        self._pos = torch.zeros(n, 2, dtype=torch.int64, device=dev)
+        self._dir = torch.zeros(n, dtype=torch.int64, device=dev)
+        self._steps = torch.zeros(n, dtype=torch.int64, device=dev)
+        self._level_id = torch.zeros(n, dtype=torch.int64, device=dev)
+        self._next_level_id = 0
+        self._rng = torch.Generator(device=dev)
+        self._set_seed(seed)
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self) -> None:
+        n, v, h, w, dev = self.num_envs, self.view_size, self.height, self.width, self.device
+        self.observation_spec = Composite(
+            image=Bounded(0, 10, shape=(n, v, v, 3), dtype=torch.uint8, device=dev),
+            direction=Categorical(4, shape=(n,), dtype=torch.int64, device=dev),
+            level_id=Unbounded(shape=(n,), dtype=torch.int64, device=dev),
+            shape=(n,),
+            device=dev,
+        )
+        self.action_spec = Categorical(NUM_ACTIONS, shape=(n,), dtype=torch.int64, device=dev)
+        self.reward_spec = Unbounded(shape=(n, 1), dtype=torch.float32, device=dev)
+        self.done_spec = Composite(
+            done=Categorical(2, shape=(n, 1), dtype=torch.bool, device=dev),
+            terminated=Categorical(2, shape=(n, 1), dtype=torch.bool, device=dev),
+            truncated=Categorical(2, shape=(n, 1), dtype=torch.bool, device=dev),
+            shape=(n,),
+            device=dev,
+        )
+        pos_high = torch.tensor([w - 1, h - 1], dtype=torch.int64, device=dev).expand(n, 2)
+        #: spec of the level parameters this env accepts (one :class:`MazeLevel` per slot)
+        self.level_spec = Composite(
+            walls=Binary(n=w, shape=(n, h, w), dtype=torch.bool, device=dev),
+            agent_pos=Bounded(torch.zeros_like(pos_high), pos_high, shape=(n, 2), dtype=torch.int64, device=dev),
+            agent_dir=Categorical(4, shape=(n,), dtype=torch.int64, device=dev),
+            goal_pos=Bounded(torch.zeros_like(pos_high), pos_high, shape=(n, 2), dtype=torch.int64, device=dev),
+            shape=(n,),
+            device=dev,
+        )
+
+    # ------------------------------------------------------------------ seeding
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is None:
+            self._rng.seed()
+        else:
+            self._rng.manual_seed(int(seed))
+        if getattr(self, "_default_levels", True):
+            # until the user loads levels, the env plays empty rooms drawn from its seed
+            gen = EmptyRoomGenerator((self.height, self.width), generator=self._rng, device=self.device)
+            self._load(self._arange, gen.sample(self.num_envs), None)
+            self._start_episodes(self._arange)
+            self._default_levels = True
+
+    # ------------------------------------------------------------------ levels
+    @property
+    def levels(self) -> MazeLevel:
+        """The levels currently loaded, ``MazeLevel[num_envs]`` (a copy)."""
+        return MazeLevel(
+            walls=self._walls.clone(),
+            agent_pos=self._start_pos.clone(),
+            agent_dir=self._start_dir.clone(),
+            goal_pos=self._goal.clone(),
+            batch_size=[self.num_envs],
+        )
+
+    @property
+    def level_ids(self) -> torch.Tensor:
+        """Id of the level in each slot, ``int64[num_envs]`` (a copy)."""
+        return self._level_id.clone()
+
+    @property
+    def agent_pos(self) -> torch.Tensor:
+        """Current agent cells ``(x, y)``, ``int64[num_envs, 2]`` (a copy)."""
+        return self._pos.clone()
+
+    @property
+    def agent_dir(self) -> torch.Tensor:
+        """Current agent directions, ``int64[num_envs]`` (a copy)."""
+        return self._dir.clone()
+
+    @property
+    def step_count(self) -> torch.Tensor:
+        """Steps taken in the current episodes, ``int64[num_envs]`` (a copy)."""
+        return self._steps.clone()
+
+    def _check_levels(self, levels, slots: torch.Tensor, level_ids) -> tuple[MazeLevel, torch.Tensor | None]:
+        """Validate levels for ``slots``; raise ``ValueError`` naming field and env slots."""
+        if not isinstance(levels, MazeLevel):
+            raise ValueError(f"levels must be a MazeLevel, got {type(levels).__name__}")
+        if levels.batch_dims == 0:
+            levels = levels.unsqueeze(0)
+        k = slots.numel()
+        if levels.batch_dims != 1 or levels.shape[0] != k:
+            raise ValueError(
+                f"levels has batch shape {tuple(levels.batch_size)} but {k} env slots are being reset"
+            )
+        try:
+            levels.validate(expected_shape=(self.height, self.width))
+        except ValueError as err:
+            if "batch indices" not in str(err):
+                raise
+            # re-run the per-level checks to name env slots rather than batch positions
+            for field, mask in levels.invalid_mask().items():
+                if mask.any():
+                    bad = slots.cpu()[mask.cpu()].tolist()
+                    raise ValueError(f"invalid level: {field} for env slots {bad}") from None
+            raise
+        if level_ids is not None:
+            level_ids = torch.as_tensor(level_ids)
+            if level_ids.dtype != torch.int64 or level_ids.shape != (k,):
+                raise ValueError(
+                    f"level_ids must be int64 of shape ({k},), got {level_ids.dtype} {tuple(level_ids.shape)}"
+                )
+        return levels.to(self.device), level_ids
+
+    def _load(self, slots: torch.Tensor, levels: MazeLevel, level_ids: torch.Tensor | None) -> None:
+        k = slots.numel()
+        if level_ids is None:
+            level_ids = torch.arange(self._next_level_id, self._next_level_id + k, dtype=torch.int64)
+            self._next_level_id += k
+        else:
+            self._next_level_id = max(self._next_level_id, int(level_ids.max()) + 1) if k else self._next_level_id
+        h, w, p = self.height, self.width, self._pad
+        cells = torch.full((k, h + 2 * p, w + 2 * p), _WALL, dtype=torch.uint8, device=self.device)
+        cells[:, p : p + h, p : p + w] = levels.walls.to(torch.uint8) * _WALL
+        ar = torch.arange(k, device=self.device)
+        cells[ar, levels.goal_pos[:, 1] + p, levels.goal_pos[:, 0] + p] = _GOAL
+        self._cells[slots] = cells.flatten(1)
+        self._walls[slots] = levels.walls
+        self._start_pos[slots] = levels.agent_pos
+        self._goal[slots] = levels.goal_pos
+        if self.randomize_start_dir:
+            self._start_dir[slots] = torch.randint(0, 4, (k,), generator=self._rng, device=self.device)
+        else:
+            self._start_dir[slots] = levels.agent_dir
+        self._level_id[slots] = level_ids.to(self.device)
+
+    def _start_episodes(self, slots: torch.Tensor) -> None:
+        self._pos[slots] = self._start_pos[slots]
+        self._dir[slots] = self._start_dir[slots]
+        self._steps[slots] = 0
+
+    # ------------------------------------------------------------------ observation
+    def _observe(self) -> torch.Tensor:
+        """The egocentric ``image`` of every slot, ``uint8[N, V, V, 3]``."""
+        n, v, p = self.num_envs, self.view_size, self._pad
+        off = self._view_off[self._dir]  # [N, V, V, 2]
+        x = self._pos[:, 0].view(n, 1, 1) + off[..., 0] + p
+        y = self._pos[:, 1].view(n, 1, 1) + off[..., 1] + p
+        code = self._cells.gather(1, (y * self._padded_w + x).view(n, v * v)).view(n, v, v)
+        code[:, v // 2, v - 1] = _EMPTY  # MiniGrid shows the agent's own cell as empty
+        if self.occlusion:
+            code = torch.where(self._visible(code == _WALL), code, _UNSEEN)
+        return self._encoding[code.long()]
+
+    def _visible(self, opaque: torch.Tensor) -> torch.Tensor:
+        """MiniGrid's ``Grid.process_vis`` on view cells ``[N, i=x, j=y]``, batched over envs.
+
+        Rows are scanned from the agent's row (``j = V-1``) forwards; within a row,
+        sight spreads sideways through see-through cells, and every visible see-through
+        cell lights its three neighbours in the next row.
+        """
+        v = self.view_size
+        clear = ~opaque
+        mask = torch.zeros_like(opaque)
+        mask[:, v // 2, v - 1] = True
+        for j in range(v - 1, -1, -1):
+            row, tr = mask[:, :, j], clear[:, :, j]
+            for i in range(v - 1):
+                row[:, i + 1] |= row[:, i] & tr[:, i]
+            for i in range(v - 1, 0, -1):
+                row[:, i - 1] |= row[:, i] & tr[:, i]
+            if j > 0:
+                lit = row & tr
+                up = mask[:, :, j - 1]
+                up |= lit
+                up[:, :-1] |= lit[:, 1:]
+                up[:, 1:] |= lit[:, :-1]
+        return mask
+
+    def _output(self, reward, terminated, truncated) -> TensorDictBase:
+        return TensorDict(
+            {
+                "image": self._observe(),
+                "direction": self._dir.clone(),
+                "level_id": self._level_id.clone(),
+                "reward": reward,
+                "done": terminated | truncated,
+                "terminated": terminated,
+                "truncated": truncated,
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+    # ------------------------------------------------------------------ EnvBase
+    def _reset(self, tensordict: TensorDictBase | None, levels: MazeLevel | None = None,
+               level_ids: torch.Tensor | None = None, **kwargs) -> TensorDictBase:
+        if kwargs:
+            raise TypeError(f"MazeEnv.reset got unexpected keyword arguments {sorted(kwargs)}")
+        mask = tensordict.get("_reset", None) if tensordict is not None else None
+        if mask is None:
+            slots = self._arange
+        else:
+            slots = mask.reshape(self.num_envs).nonzero().squeeze(-1)
+        if levels is not None:
+            levels, level_ids = self._check_levels(levels, slots, level_ids)  # raises before any change
+            self._load(slots, levels, level_ids)
+            self._default_levels = False
+        elif level_ids is not None:
+            raise ValueError("level_ids given without levels")
+        self._start_episodes(slots)
+        zeros = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)
+        out = self._output(torch.zeros(self.num_envs, 1, device=self.device), zeros, zeros.clone())
+        del out["reward"]
+        return out
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get("action")
+        if action.shape != (self.num_envs,):
+            action = action.reshape(self.num_envs)
+        if action.dtype.is_floating_point or action.dtype == torch.bool:
+            raise ValueError(f"action must be an integer tensor, got {action.dtype}")
+        if bool(((action < 0) | (action >= NUM_ACTIONS)).any()):
+            bad = ((action < 0) | (action >= NUM_ACTIONS)).nonzero().squeeze(-1).tolist()
+            raise ValueError(f"action out of range 0..{NUM_ACTIONS - 1} for env slots {bad}")
+        d = self._dir
+        d = torch.where(action == Actions.left, (d - 1) % 4, d)
+        d = torch.where(action == Actions.right, (d + 1) % 4, d)
+        fwd_pos = self._pos + self._dir_vec[d]
+        p = self._pad
+        fwd_code = self._cells[self._arange, (fwd_pos[:, 1] + p) * self._padded_w + fwd_pos[:, 0] + p]
+        move = (action == Actions.forward) & (fwd_code != _WALL)
+        self._pos = torch.where(move.unsqueeze(-1), fwd_pos, self._pos)
+        self._dir = d
+        self._steps = self._steps + 1
+        terminated = move & (fwd_code == _GOAL)
+        reward = torch.where(terminated, 1.0 - 0.9 * (self._steps.float() / self.max_steps), 0.0)
+        truncated = self._steps >= self.max_steps
+        return self._output(reward.unsqueeze(-1), terminated.unsqueeze(-1), truncated.unsqueeze(-1))
