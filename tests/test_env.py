@@ -313,3 +313,28 @@ def test_cuda_matches_cpu():
         assert env.levels.walls.device.type == device
     assert torch.equal(outs["cpu"][0], outs["cuda"][0])
     assert torch.allclose(outs["cpu"][1], outs["cuda"][1])
+
+
+def test_fast_maybe_reset_equals_torchrl_generic_path():
+    """MazeEnv.maybe_reset must give what EnvBase.maybe_reset gives, keys and values."""
+    from torchrl.envs import EnvBase
+
+    levels = ClutterGenerator(7, max_walls=8, seed=0).sample(6)
+    fast, generic = MazeEnv(6, 7, max_steps=9, seed=0), MazeEnv(6, 7, max_steps=9, seed=0)
+    td_f, td_g = fast.reset(levels=levels), generic.reset(levels=levels)
+    actions = torch.randint(0, 3, (60, 6), generator=torch.Generator().manual_seed(0))
+    resets = 0
+    for a in actions:
+        for td in (td_f, td_g):
+            td["action"] = a
+            td["logits"] = torch.randn(6, 7, generator=torch.Generator().manual_seed(1))  # a policy key
+            td["hidden"] = TensorDict({"h": torch.ones(6, 3)}, [6])  # nested, e.g. recurrent state
+        out_f = fast.step(td_f)
+        out_g = generic.step(td_g)
+        td_f = fast.maybe_reset(fast._step_mdp(out_f))
+        td_g = EnvBase.maybe_reset(generic, generic._step_mdp(out_g))
+        resets += int(out_f["next", "done"].any())
+        assert set(td_f.keys(True, True)) == set(td_g.keys(True, True))
+        assert (td_f == td_g).all(), td_f
+        assert (out_f == out_g).all()
+    assert resets >= 6

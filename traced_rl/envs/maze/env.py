@@ -70,6 +70,12 @@ def _view_offsets(view_size: int) -> torch.Tensor:
     return torch.stack(out)
 
 
+class _State:
+    """Per-slot tensors of a MazeEnv (a plain object: attribute writes stay cheap)."""
+
+    __slots__ = ("cells", "walls", "start", "start_dir", "goal", "pos", "dir", "steps", "level_id")
+
+
 class MazeEnv(EnvBase):
     """Batched MiniGrid-style maze with levels loaded through ``reset``.
 
@@ -117,26 +123,38 @@ class MazeEnv(EnvBase):
         self.max_steps = max_steps
         self.occlusion = occlusion
         self.randomize_start_dir = randomize_start_dir
-        self._pad = view_size - 1
-        self._padded_w = w + 2 * self._pad
+        p = self._pad = view_size - 1  # walls of padding: the view never leaves the array
+        self._padded_w = wp = w + 2 * p
         dev = self.device
 
-        self._view_off = _view_offsets(view_size).to(dev)
-        self._dir_vec = DIR_TO_VEC.to(dev)
+        # views and moves as offsets in the flattened padded grid
+        off = _view_offsets(view_size)
+        self._view_delta = (off[..., 1] * wp + off[..., 0]).reshape(4, view_size * view_size).to(dev)
+        self._agent_view_cell = (view_size // 2) * view_size + view_size - 1
+        fwd_delta = DIR_TO_VEC[:, 1] * wp + DIR_TO_VEC[:, 0]
+        # per (action, direction): new direction and forward offset (0 unless "forward")
+        new_dir = torch.arange(4).expand(NUM_ACTIONS, 4).clone()
+        new_dir[Actions.left] = (torch.arange(4) - 1) % 4
+        new_dir[Actions.right] = (torch.arange(4) + 1) % 4
+        move_delta = torch.zeros(NUM_ACTIONS, 4, dtype=torch.int64)
+        move_delta[Actions.forward] = fwd_delta
+        self._new_dir = new_dir.flatten().to(dev)
+        self._move_delta = move_delta.flatten().to(dev)
         self._encoding = _ENCODING.to(dev)
         self._arange = torch.arange(num_envs, device=dev)
         self._make_specs()
 
         n = num_envs
-        self._cells = torch.zeros(n, (h + 2 * self._pad) * self._padded_w, dtype=torch.uint8, device=dev)
-        self._walls = torch.zeros(n, h, w, dtype=torch.bool, device=dev)
-        self._start_pos = torch.zeros(n, 2, dtype=torch.int64, device=dev)
-        self._start_dir = torch.zeros(n, dtype=torch.int64, device=dev)
-        self._goal = torch.zeros(n, 2, dtype=torch.int64, device=dev)
-        self._pos = torch.zeros(n, 2, dtype=torch.int64, device=dev)
-        self._dir = torch.zeros(n, dtype=torch.int64, device=dev)
-        self._steps = torch.zeros(n, dtype=torch.int64, device=dev)
-        self._level_id = torch.zeros(n, dtype=torch.int64, device=dev)
+        st = self._s = _State()
+        st.cells = torch.zeros(n, (h + 2 * p) * wp, dtype=torch.uint8, device=dev)
+        st.walls = torch.zeros(n, h, w, dtype=torch.bool, device=dev)
+        st.start = torch.zeros(n, dtype=torch.int64, device=dev)  # flat padded index
+        st.start_dir = torch.zeros(n, dtype=torch.int64, device=dev)
+        st.goal = torch.zeros(n, 2, dtype=torch.int64, device=dev)
+        st.pos = torch.zeros(n, dtype=torch.int64, device=dev)  # flat padded index
+        st.dir = torch.zeros(n, dtype=torch.int64, device=dev)
+        st.steps = torch.zeros(n, dtype=torch.int64, device=dev)
+        st.level_id = torch.zeros(n, dtype=torch.int64, device=dev)
         self._next_level_id = 0
         self._rng = torch.Generator(device=dev)
         self._set_seed(seed)
@@ -185,36 +203,41 @@ class MazeEnv(EnvBase):
             self._default_levels = True
 
     # ------------------------------------------------------------------ levels
+    def _to_xy(self, flat: torch.Tensor) -> torch.Tensor:
+        p, wp = self._pad, self._padded_w
+        return torch.stack([flat % wp - p, flat // wp - p], -1)
+
     @property
     def levels(self) -> MazeLevel:
         """The levels currently loaded, ``MazeLevel[num_envs]`` (a copy)."""
+        st = self._s
         return MazeLevel(
-            walls=self._walls.clone(),
-            agent_pos=self._start_pos.clone(),
-            agent_dir=self._start_dir.clone(),
-            goal_pos=self._goal.clone(),
+            walls=st.walls.clone(),
+            agent_pos=self._to_xy(st.start),
+            agent_dir=st.start_dir.clone(),
+            goal_pos=st.goal.clone(),
             batch_size=[self.num_envs],
         )
 
     @property
     def level_ids(self) -> torch.Tensor:
         """Id of the level in each slot, ``int64[num_envs]`` (a copy)."""
-        return self._level_id.clone()
+        return self._s.level_id.clone()
 
     @property
     def agent_pos(self) -> torch.Tensor:
-        """Current agent cells ``(x, y)``, ``int64[num_envs, 2]`` (a copy)."""
-        return self._pos.clone()
+        """Current agent cells ``(x, y)``, ``int64[num_envs, 2]``."""
+        return self._to_xy(self._s.pos)
 
     @property
     def agent_dir(self) -> torch.Tensor:
         """Current agent directions, ``int64[num_envs]`` (a copy)."""
-        return self._dir.clone()
+        return self._s.dir.clone()
 
     @property
     def step_count(self) -> torch.Tensor:
         """Steps taken in the current episodes, ``int64[num_envs]`` (a copy)."""
-        return self._steps.clone()
+        return self._s.steps.clone()
 
     def _check_levels(self, levels, slots: torch.Tensor, level_ids) -> tuple[MazeLevel, torch.Tensor | None]:
         """Validate levels for ``slots``; raise ``ValueError`` naming field and env slots."""
@@ -251,40 +274,42 @@ class MazeEnv(EnvBase):
         if level_ids is None:
             level_ids = torch.arange(self._next_level_id, self._next_level_id + k, dtype=torch.int64)
             self._next_level_id += k
-        else:
-            self._next_level_id = max(self._next_level_id, int(level_ids.max()) + 1) if k else self._next_level_id
-        h, w, p = self.height, self.width, self._pad
-        cells = torch.full((k, h + 2 * p, w + 2 * p), _WALL, dtype=torch.uint8, device=self.device)
+        elif k:
+            self._next_level_id = max(self._next_level_id, int(level_ids.max()) + 1)
+        h, w, p, wp = self.height, self.width, self._pad, self._padded_w
+        cells = torch.full((k, h + 2 * p, wp), _WALL, dtype=torch.uint8, device=self.device)
         cells[:, p : p + h, p : p + w] = levels.walls.to(torch.uint8) * _WALL
         ar = torch.arange(k, device=self.device)
         cells[ar, levels.goal_pos[:, 1] + p, levels.goal_pos[:, 0] + p] = _GOAL
-        self._cells[slots] = cells.flatten(1)
-        self._walls[slots] = levels.walls
-        self._start_pos[slots] = levels.agent_pos
-        self._goal[slots] = levels.goal_pos
+        st = self._s
+        st.cells[slots] = cells.flatten(1)
+        st.walls[slots] = levels.walls
+        st.start[slots] = (levels.agent_pos[:, 1] + p) * wp + levels.agent_pos[:, 0] + p
+        st.goal[slots] = levels.goal_pos
         if self.randomize_start_dir:
-            self._start_dir[slots] = torch.randint(0, 4, (k,), generator=self._rng, device=self.device)
+            st.start_dir[slots] = torch.randint(0, 4, (k,), generator=self._rng, device=self.device)
         else:
-            self._start_dir[slots] = levels.agent_dir
-        self._level_id[slots] = level_ids.to(self.device)
+            st.start_dir[slots] = levels.agent_dir
+        st.level_id[slots] = level_ids.to(self.device)
 
     def _start_episodes(self, slots: torch.Tensor) -> None:
-        self._pos[slots] = self._start_pos[slots]
-        self._dir[slots] = self._start_dir[slots]
-        self._steps[slots] = 0
+        st = self._s
+        st.pos[slots] = st.start[slots]
+        st.dir[slots] = st.start_dir[slots]
+        st.steps[slots] = 0
 
     # ------------------------------------------------------------------ observation
     def _observe(self) -> torch.Tensor:
         """The egocentric ``image`` of every slot, ``uint8[N, V, V, 3]``."""
-        n, v, p = self.num_envs, self.view_size, self._pad
-        off = self._view_off[self._dir]  # [N, V, V, 2]
-        x = self._pos[:, 0].view(n, 1, 1) + off[..., 0] + p
-        y = self._pos[:, 1].view(n, 1, 1) + off[..., 1] + p
-        code = self._cells.gather(1, (y * self._padded_w + x).view(n, v * v)).view(n, v, v)
-        code[:, v // 2, v - 1] = _EMPTY  # MiniGrid shows the agent's own cell as empty
+        st, v = self._s, self.view_size
+        # index_select rather than fancy indexing: 3-5x faster on CPU for these small tables
+        idx = st.pos.unsqueeze(1) + self._view_delta.index_select(0, st.dir)  # [N, V*V]
+        code = st.cells.gather(1, idx)
+        code[:, self._agent_view_cell] = _EMPTY  # MiniGrid shows the agent's own cell as empty
         if self.occlusion:
-            code = torch.where(self._visible(code == _WALL), code, _UNSEEN)
-        return self._encoding[code.long()]
+            code = code.view(-1, v, v)
+            code = torch.where(self._visible(code == _WALL), code, torch.tensor(_UNSEEN, dtype=code.dtype))
+        return self._encoding.index_select(0, code.reshape(-1).long()).view(-1, v, v, 3)
 
     def _visible(self, opaque: torch.Tensor) -> torch.Tensor:
         """MiniGrid's ``Grid.process_vis`` on view cells ``[N, i=x, j=y]``, batched over envs.
@@ -312,19 +337,18 @@ class MazeEnv(EnvBase):
         return mask
 
     def _output(self, reward, terminated, truncated) -> TensorDictBase:
-        return TensorDict(
-            {
-                "image": self._observe(),
-                "direction": self._dir.clone(),
-                "level_id": self._level_id.clone(),
-                "reward": reward,
-                "done": terminated | truncated,
-                "terminated": terminated,
-                "truncated": truncated,
-            },
-            batch_size=self.batch_size,
-            device=self.device,
-        )
+        st = self._s
+        source = {
+            "image": self._observe(),
+            "direction": st.dir.clone(),
+            "level_id": st.level_id.clone(),
+            "done": terminated | truncated,
+            "terminated": terminated,
+            "truncated": truncated,
+        }
+        if reward is not None:
+            source["reward"] = reward
+        return TensorDict._new_unsafe(source, batch_size=self.batch_size, device=self.device)
 
     # ------------------------------------------------------------------ EnvBase
     def _reset(self, tensordict: TensorDictBase | None, levels: MazeLevel | None = None,
@@ -344,9 +368,31 @@ class MazeEnv(EnvBase):
             raise ValueError("level_ids given without levels")
         self._start_episodes(slots)
         zeros = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)
-        out = self._output(torch.zeros(self.num_envs, 1, device=self.device), zeros, zeros.clone())
-        del out["reward"]
-        return out
+        return self._output(None, zeros, zeros.clone())
+
+    def maybe_reset(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """AutoReplay fast path of :meth:`EnvBase.maybe_reset`, with the same result.
+
+        TorchRL's generic path resets, rebuilds every key for all slots and merges old and
+        new with ``where`` (about half of a step's time at 1024 envs). Here the done slots
+        restart their level and the env's keys are read from the new state (slots that
+        were not reset read the values they already had), while every other key is zeroed
+        in the reset slots, exactly as the generic merge (``pad=0``) does.
+        ``tests/test_env.py`` checks the two paths give identical tensordicts.
+        """
+        done = tensordict.get("done", None)
+        if done is None or tensordict.get("_reset", None) is not None:
+            return super().maybe_reset(tensordict)
+        if not bool(done.any()):
+            return tensordict
+        reset = done.reshape(self.num_envs)
+        self._start_episodes(reset.nonzero().squeeze(-1))
+        zeros = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)
+        fresh = self._output(None, zeros, zeros.clone())
+        rest = tensordict.exclude(*fresh.keys())
+        if not rest.is_empty():
+            fresh.update(rest.masked_fill(reset, 0))
+        return fresh
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action")
@@ -354,20 +400,19 @@ class MazeEnv(EnvBase):
             action = action.reshape(self.num_envs)
         if action.dtype.is_floating_point or action.dtype == torch.bool:
             raise ValueError(f"action must be an integer tensor, got {action.dtype}")
-        if bool(((action < 0) | (action >= NUM_ACTIONS)).any()):
+        lo, hi = torch.aminmax(action)
+        if lo < 0 or hi >= NUM_ACTIONS:
             bad = ((action < 0) | (action >= NUM_ACTIONS)).nonzero().squeeze(-1).tolist()
             raise ValueError(f"action out of range 0..{NUM_ACTIONS - 1} for env slots {bad}")
-        d = self._dir
-        d = torch.where(action == Actions.left, (d - 1) % 4, d)
-        d = torch.where(action == Actions.right, (d + 1) % 4, d)
-        fwd_pos = self._pos + self._dir_vec[d]
-        p = self._pad
-        fwd_code = self._cells[self._arange, (fwd_pos[:, 1] + p) * self._padded_w + fwd_pos[:, 0] + p]
+        st = self._s
+        key = action * 4 + st.dir
+        fwd = st.pos + self._move_delta[key]
+        fwd_code = st.cells.gather(1, fwd.unsqueeze(1)).squeeze(1)
         move = (action == Actions.forward) & (fwd_code != _WALL)
-        self._pos = torch.where(move.unsqueeze(-1), fwd_pos, self._pos)
-        self._dir = d
-        self._steps = self._steps + 1
-        terminated = move & (fwd_code == _GOAL)
-        reward = torch.where(terminated, 1.0 - 0.9 * (self._steps.float() / self.max_steps), 0.0)
-        truncated = self._steps >= self.max_steps
-        return self._output(reward.unsqueeze(-1), terminated.unsqueeze(-1), truncated.unsqueeze(-1))
+        st.pos = torch.where(move, fwd, st.pos)
+        st.dir = self._new_dir[key]
+        st.steps = st.steps + 1
+        terminated = (move & (fwd_code == _GOAL)).unsqueeze(-1)
+        steps = st.steps.unsqueeze(-1)
+        reward = (1.0 - steps * (0.9 / self.max_steps)) * terminated
+        return self._output(reward, terminated, steps >= self.max_steps)
