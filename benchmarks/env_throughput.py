@@ -4,7 +4,7 @@ Random actions over all 7 actions, auto-resets included (TorchRL's
 ``step_and_maybe_reset``), on 15x15 clutter levels with the paper's training settings
 (view 5, see-through walls, max_steps 250). Runs on one thread unless ``--threads``.
 
-    python benchmarks/env_throughput.py [--seconds 3] [--threads 1] [--device cpu]
+    python benchmarks/env_throughput.py [--seconds 2] [--repeats 3] [--threads 1] [--device cpu] [--occlusion]
 """
 
 from __future__ import annotations
@@ -78,7 +78,8 @@ def minigrid_steps_per_s(level: MazeLevel, seconds: float) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seconds", type=float, default=3.0, help="time per measurement")
+    parser.add_argument("--seconds", type=float, default=2.0, help="time per measurement")
+    parser.add_argument("--repeats", type=int, default=3, help="rounds; the table shows medians")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--num-envs", type=int, nargs="+", default=[1, 16, 256, 1024])
@@ -87,17 +88,23 @@ def main() -> None:
     torch.set_num_threads(args.threads)
 
     level = ClutterGenerator(15, seed=0).sample(1)[0]
-    base = minigrid_steps_per_s(level, args.seconds)
-    print(f"machine: {platform.processor() or platform.machine()}, torch {torch.__version__}, "
-          f"threads {args.threads}, device {args.device}")
-    print(f"{'env':<28}{'num_envs':>9}{'steps/s':>14}{'x minigrid':>12}")
-    print(f"{'minigrid (gymnasium)':<28}{1:>9}{base:>14,.0f}{1.0:>12.1f}")
-    variants = [False, True] if args.occlusion else [False]
-    for occlusion in variants:
-        name = "MazeEnv" + (" occlusion" if occlusion else "")
-        for n in args.num_envs:
-            sps = maze_steps_per_s(n, args.seconds, args.device, occlusion)
-            print(f"{name:<28}{n:>9}{sps:>14,.0f}{sps / base:>12.1f}")
+    rows = [("MazeEnv" + (" occlusion" if occ else ""), occ, n)
+            for occ in ([False, True] if args.occlusion else [False]) for n in args.num_envs]
+    base, sps = [], {r: [] for r in rows}
+    # interleave baseline and ours in every round, so machine noise hits both alike
+    for _ in range(args.repeats):
+        base.append(minigrid_steps_per_s(level, args.seconds))
+        for r in rows:
+            sps[r].append(maze_steps_per_s(r[2], args.seconds, args.device, r[1]))
+    b = float(np.median(base))
+    print(f"machine: {platform.machine()}, {torch.get_num_threads()} thread(s), torch {torch.__version__}, "
+          f"device {args.device}, median of {args.repeats} rounds of {args.seconds:g}s")
+    print(f"| {'env':<22} | {'num_envs':>8} | {'steps/s':>11} | {'x minigrid':>10} |")
+    print(f"|{'-' * 24}|{'-' * 10}:|{'-' * 12}:|{'-' * 11}:|")
+    print(f"| {'minigrid (gymnasium)':<22} | {1:>8} | {b:>11,.0f} | {1.0:>10.1f} |")
+    for r in rows:
+        m = float(np.median(sps[r]))
+        print(f"| {r[0]:<22} | {r[2]:>8} | {m:>11,.0f} | {m / b:>10.1f} |")
 
 
 if __name__ == "__main__":

@@ -202,10 +202,10 @@ def env_and_levels():
 @pytest.mark.parametrize(
     "mutate,match",
     [
-        (lambda l: _bad(l, walls=l.walls.long()), "walls must be bool"),
-        (lambda l: MazeLevel.empty(11, batch_size=[3]), "grid is 11x11, expected 9x9"),
-        (lambda l: _bad(l, agent_pos=l.agent_pos.float()), "agent_pos must be int64"),
-        (lambda l: l[:2], "2 env slots|3 env slots"),
+        (lambda lv: _bad(lv, walls=lv.walls.long()), "walls must be bool"),
+        (lambda lv: MazeLevel.empty(11, batch_size=[3]), "grid is 11x11, expected 9x9"),
+        (lambda lv: _bad(lv, agent_pos=lv.agent_pos.float()), "agent_pos must be int64"),
+        (lambda lv: lv[:2], "2 env slots|3 env slots"),
     ],
 )
 def test_bad_level_shapes_and_dtypes_raise_and_change_nothing(env_and_levels, mutate, match):

@@ -1,7 +1,12 @@
 """The MiniGrid-style maze domain: levels, a batched TorchRL env, generators, editor, held-out suite."""
 
 from traced_rl.envs.maze.env import NUM_ACTIONS, Actions, MazeEnv
-from traced_rl.envs.maze.generators import ClutterGenerator, EmptyRoomGenerator, MazeEditor, make_generator
+from traced_rl.envs.maze.generators import (
+    ClutterGenerator,
+    EmptyRoomGenerator,
+    MazeEditor,
+    make_generator,
+)
 from traced_rl.envs.maze.level import MazeLevel, parse_layout, unsolvable_length
 
 __all__ = [

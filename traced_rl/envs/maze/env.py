@@ -299,12 +299,14 @@ class MazeEnv(EnvBase):
         st.steps[slots] = 0
 
     # ------------------------------------------------------------------ observation
-    def _observe(self) -> torch.Tensor:
-        """The egocentric ``image`` of every slot, ``uint8[N, V, V, 3]``."""
+    def _observe(self, slots: torch.Tensor | None = None) -> torch.Tensor:
+        """The egocentric ``image`` of every slot (or of ``slots``), ``uint8[N, V, V, 3]``."""
         st, v = self._s, self.view_size
+        pos, dirs, cells = st.pos, st.dir, st.cells
+        if slots is not None:
+            pos, dirs, cells = pos[slots], dirs[slots], cells[slots]
         # index_select rather than fancy indexing: 3-5x faster on CPU for these small tables
-        idx = st.pos.unsqueeze(1) + self._view_delta.index_select(0, st.dir)  # [N, V*V]
-        code = st.cells.gather(1, idx)
+        code = cells.gather(1, pos.unsqueeze(1) + self._view_delta.index_select(0, dirs))  # [N, V*V]
         code[:, self._agent_view_cell] = _EMPTY  # MiniGrid shows the agent's own cell as empty
         if self.occlusion:
             code = code.view(-1, v, v)
@@ -375,9 +377,9 @@ class MazeEnv(EnvBase):
 
         TorchRL's generic path resets, rebuilds every key for all slots and merges old and
         new with ``where`` (about half of a step's time at 1024 envs). Here the done slots
-        restart their level and the env's keys are read from the new state (slots that
-        were not reset read the values they already had), while every other key is zeroed
-        in the reset slots, exactly as the generic merge (``pad=0``) does.
+        restart their level, only their observations are recomputed, and every key the env
+        does not own is zeroed in the reset slots, exactly as the generic merge (``pad=0``)
+        does.
         ``tests/test_env.py`` checks the two paths give identical tensordicts.
         """
         done = tensordict.get("done", None)
@@ -386,9 +388,24 @@ class MazeEnv(EnvBase):
         if not bool(done.any()):
             return tensordict
         reset = done.reshape(self.num_envs)
-        self._start_episodes(reset.nonzero().squeeze(-1))
-        zeros = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)
-        fresh = self._output(None, zeros, zeros.clone())
+        slots = reset.nonzero().squeeze(-1)
+        self._start_episodes(slots)
+        st = self._s
+        image = tensordict.get("image").clone()
+        image[slots] = self._observe(slots)  # only the reset slots' views changed
+        false = torch.zeros_like(done)
+        fresh = TensorDict._new_unsafe(
+            {
+                "image": image,
+                "direction": torch.where(reset, st.dir, tensordict.get("direction")),
+                "level_id": torch.where(reset, st.level_id, tensordict.get("level_id")),
+                "done": false,
+                "terminated": false.clone(),
+                "truncated": false.clone(),
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )
         rest = tensordict.exclude(*fresh.keys())
         if not rest.is_empty():
             fresh.update(rest.masked_fill(reset, 0))
@@ -401,16 +418,16 @@ class MazeEnv(EnvBase):
         if action.dtype.is_floating_point or action.dtype == torch.bool:
             raise ValueError(f"action must be an integer tensor, got {action.dtype}")
         lo, hi = torch.aminmax(action)
-        if lo < 0 or hi >= NUM_ACTIONS:
+        if lo.item() < 0 or hi.item() >= NUM_ACTIONS:
             bad = ((action < 0) | (action >= NUM_ACTIONS)).nonzero().squeeze(-1).tolist()
             raise ValueError(f"action out of range 0..{NUM_ACTIONS - 1} for env slots {bad}")
         st = self._s
         key = action * 4 + st.dir
-        fwd = st.pos + self._move_delta[key]
+        fwd = st.pos + self._move_delta.index_select(0, key)
         fwd_code = st.cells.gather(1, fwd.unsqueeze(1)).squeeze(1)
         move = (action == Actions.forward) & (fwd_code != _WALL)
         st.pos = torch.where(move, fwd, st.pos)
-        st.dir = self._new_dir[key]
+        st.dir = self._new_dir.index_select(0, key)
         st.steps = st.steps + 1
         terminated = (move & (fwd_code == _GOAL)).unsqueeze(-1)
         steps = st.steps.unsqueeze(-1)

@@ -36,6 +36,7 @@ if TYPE_CHECKING:
 __all__ = [
     "render_level",
     "render_levels",
+    "view_cells",
     "level_grid",
     "save_level_grid",
     "render_episode",
@@ -46,7 +47,7 @@ __all__ = [
 WALL_RGB = np.array([48, 48, 48], dtype=np.float32)
 EMPTY_RGB = np.array([232, 232, 232], dtype=np.float32)
 GOAL_RGB = np.array([40, 170, 60], dtype=np.float32)
-AGENT_RGB = np.array([220, 30, 30], dtype=np.uint8)
+AGENT_RGB = np.array([220, 30, 30], dtype=np.float32)
 VIEW_RGB = np.array([255, 215, 40], dtype=np.float32)
 VIEW_ALPHA = 0.35
 GRID_LINE_SHADE = 0.82  # grid-line pixels are their tile's colour times this
@@ -68,29 +69,33 @@ def _imageio():
 
 # ---------------------------------------------------------------------- single levels
 @functools.lru_cache(maxsize=64)
-def _triangle_mask(tile: int, direction: int) -> np.ndarray:
-    """Pixels of the agent triangle inside one tile, ``bool[tile, tile]`` (read-only).
+def _triangle_coverage(tile: int, direction: int, supersample: int = 4) -> np.ndarray:
+    """Fraction of each pixel covered by the agent triangle, ``float32[tile, tile]`` (read-only).
 
-    The east-facing triangle (tip at the right edge's middle) is rotated by
-    ``direction`` quarter turns clockwise on screen (y points down), then every pixel
-    centre is tested against the three edges at once.
+    The east-facing triangle (MiniGrid's shape, tip at the middle of the right edge) is
+    rotated by ``direction`` quarter turns clockwise on screen (y points down). Every
+    sub-pixel centre of a ``supersample``-times finer grid is tested against the three
+    edges at once; averaging the sub-pixels antialiases the edges, which on 16-pixel
+    tiles otherwise look like a staircase.
     """
     east = np.array([[0.88, 0.50], [0.12, 0.19], [0.12, 0.81]])  # (u, v) in tile units
     rel = east - 0.5
     for _ in range(direction % 4):
         rel = np.stack([-rel[:, 1], rel[:, 0]], axis=1)  # (x, y) -> (-y, x): +90 deg on screen
     verts = rel + 0.5
-    c = (np.arange(tile) + 0.5) / tile
-    u, v = np.meshgrid(c, c, indexing="xy")  # u: column (x), v: row (y), both [tile, tile]
+    n = tile * supersample
+    c = (np.arange(n) + 0.5) / n
+    u, v = np.meshgrid(c, c, indexing="xy")  # u: column (x), v: row (y), both [n, n]
 
     def edge(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        # sign of the cross product (b - a) x (p - a) for every pixel p
+        # sign of the cross product (b - a) x (p - a) for every sub-pixel p
         return (b[0] - a[0]) * (v - a[1]) - (b[1] - a[1]) * (u - a[0])
 
     e0, e1, e2 = edge(verts[0], verts[1]), edge(verts[1], verts[2]), edge(verts[2], verts[0])
     inside = ((e0 >= 0) & (e1 >= 0) & (e2 >= 0)) | ((e0 <= 0) & (e1 <= 0) & (e2 <= 0))
-    inside.setflags(write=False)
-    return inside
+    cover = inside.reshape(tile, supersample, tile, supersample).mean(axis=(1, 3), dtype=np.float32)
+    cover.setflags(write=False)
+    return cover
 
 
 def view_cells(agent_pos: Sequence[int], agent_dir: int, view_size: int) -> np.ndarray:
@@ -162,11 +167,11 @@ def render_level(
         pix = np.repeat(np.repeat(mask, tile, axis=0), tile, axis=1)
         img[pix] = (1.0 - VIEW_ALPHA) * img[pix] + VIEW_ALPHA * VIEW_RGB
 
-    out = np.clip(np.rint(img), 0, 255).astype(np.uint8)
     if 0 <= ax < w and 0 <= ay < h:  # the triangle goes on top of every tint
-        block = out[ay * tile : (ay + 1) * tile, ax * tile : (ax + 1) * tile]
-        block[_triangle_mask(tile, adir % 4)] = AGENT_RGB
-    return out
+        block = img[ay * tile : (ay + 1) * tile, ax * tile : (ax + 1) * tile]
+        cover = _triangle_coverage(tile, adir % 4)[..., None]
+        block[:] = (1.0 - cover) * block + cover * AGENT_RGB
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
 
 def render_levels(levels: MazeLevel, **kw: Any) -> np.ndarray:
@@ -256,6 +261,7 @@ def save_level_grid(
     """
     images = _to_images(levels_or_images, tile)
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     if titles is None:
         _imageio().imwrite(path, level_grid(images, ncols), extension=".png")
         return path
@@ -269,15 +275,16 @@ def save_level_grid(
     nrows = math.ceil(len(images) / ncols)
     dpi = 100
     # each cell shows the largest image at about its own pixel size, and no smaller than
-    # 2.4 inches so that a title at 11 pt fits above even a 9x9 maze
+    # 2.4 inches so that a title of 11 pt or more fits above even a 9x9 maze
     side = max(2.4, max(max(im.shape[:2]) for im in images) / dpi)
+    fontsize = max(11.0, 1.6 * side)  # big pictures get big titles, still legible once shrunk
     fig = Figure(figsize=(ncols * side, nrows * (side + 0.35)), dpi=dpi, layout="constrained")
     axes = fig.subplots(nrows, ncols, squeeze=False)
     for k, ax in enumerate(axes.flat):
         ax.set_axis_off()
         if k < len(images):
             ax.imshow(images[k], interpolation="nearest")
-            ax.set_title(titles[k], fontsize=11)
+            ax.set_title(titles[k], fontsize=fontsize)
     fig.savefig(path, format="png", dpi=dpi, facecolor="white")
     return path
 
@@ -346,6 +353,7 @@ def save_gif(frames: Sequence[np.ndarray], path: str | Path, fps: float = 8) -> 
     if not frames:
         raise ValueError("save_gif got no frames")
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     stack = np.stack([_rgb(f) for f in frames])
     _imageio().imwrite(path, stack, extension=".gif", duration=1000.0 / fps, loop=0)
     return path

@@ -73,12 +73,12 @@ _FIXED_FILES: dict[str, str] = {
 
 
 # ---------------------------------------------------------------------------- helpers
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _layout_text(file: str) -> str:
     return (_DATA / file).read_text()
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _fixed_level(file: str) -> MazeLevel:
     # cached; callers get clones (see _repeat), so the cache cannot be mutated through them
     return MazeLevel.from_text(_layout_text(file), agent_dir=0)
@@ -174,7 +174,7 @@ def four_rooms(n: int, generator: torch.Generator) -> MazeLevel:
     )
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _maze_edges(m: int) -> tuple[list[int], list[int], torch.Tensor]:
     """Edges of the ``m x m`` cell lattice: endpoint cell ids and the wall cell between them.
 
@@ -256,7 +256,7 @@ def perfect_maze(size: int, n: int, generator: torch.Generator) -> MazeLevel:
     )
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _corridor_family(name: str) -> tuple[MazeLevel, torch.Tensor]:
     """The corridor layout with a placeholder goal, and its candidate goals ``int64[K, 2]``."""
     if name not in CORRIDORS:
