@@ -101,6 +101,10 @@ def test_batched_bfs_equals_python_bfs(levels):
         assert int(dist_maps[i, goal[1], goal[0]]) == expected
         assert bool(levels.is_solvable()[i]) == (expected >= 0)
     assert torch.equal(levels.num_blocks(), levels.walls[:, 1:-1, 1:-1].sum((1, 2)))
+    m = levels.metrics()
+    assert torch.equal(m["num_blocks"], levels.num_blocks())
+    assert torch.equal(m["shortest_path_length"], levels.shortest_path_length())
+    assert torch.equal(m["solvable"], levels.is_solvable())
 
 
 def test_batching_stack_index_and_nested_batch():

@@ -1,4 +1,4 @@
-"""The MiniGrid-style maze domain: levels, a batched TorchRL env, generators, editor, held-out suite."""
+"""The MiniGrid-style maze domain: levels, a batched TorchRL env, generators, editor, held-out suites."""
 
 from traced_rl.envs.maze.env import NUM_ACTIONS, Actions, MazeEnv
 from traced_rl.envs.maze.generators import (
@@ -8,15 +8,20 @@ from traced_rl.envs.maze.generators import (
     make_generator,
 )
 from traced_rl.envs.maze.level import MazeLevel, parse_layout, unsolvable_length
+from traced_rl.envs.maze.suite import SUITES, HeldOutMaze, get_maze, load_suite
 
 __all__ = [
     "Actions",
     "ClutterGenerator",
     "EmptyRoomGenerator",
+    "HeldOutMaze",
     "MazeEditor",
     "MazeEnv",
     "MazeLevel",
     "NUM_ACTIONS",
+    "SUITES",
+    "get_maze",
+    "load_suite",
     "make_generator",
     "parse_layout",
     "unsolvable_length",

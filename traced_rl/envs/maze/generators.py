@@ -35,7 +35,7 @@ def _make_rng(seed: int | None, generator: torch.Generator | None, device) -> to
     return rng
 
 
-def _pick_cells(allowed: torch.Tensor, rng: torch.Generator) -> torch.Tensor:
+def pick_cells(allowed: torch.Tensor, rng: torch.Generator) -> torch.Tensor:
     """One uniformly random allowed cell per level.
 
     Args:
@@ -54,7 +54,8 @@ def _interior_mask(h: int, w: int, device) -> torch.Tensor:
     return m.flatten()
 
 
-def _to_xy(flat: torch.Tensor, w: int) -> torch.Tensor:
+def to_xy(flat: torch.Tensor, w: int) -> torch.Tensor:
+    """Flat cell indices ``int64[*B]`` of a width-``w`` grid -> ``(x, y)`` pairs ``int64[*B, 2]``."""
     return torch.stack([flat % w, flat // w], -1)
 
 
@@ -96,14 +97,14 @@ class _Sampler:
         """Goal then agent on distinct free interior cells; uniform direction."""
         h, w = self.height, self.width
         free = ~walls.flatten(1) & _interior_mask(h, w, self.device)
-        goal = _pick_cells(free, self.rng)
+        goal = pick_cells(free, self.rng)
         free[torch.arange(n, device=self.device), goal] = False
-        agent = _pick_cells(free, self.rng)
+        agent = pick_cells(free, self.rng)
         return MazeLevel(
             walls=walls,
-            agent_pos=_to_xy(agent, w),
+            agent_pos=to_xy(agent, w),
             agent_dir=torch.randint(0, 4, (n,), generator=self.rng, device=self.device),
-            goal_pos=_to_xy(goal, w),
+            goal_pos=to_xy(goal, w),
             batch_size=[n],
         )
 
@@ -258,9 +259,9 @@ class MazeEditor:
 
         return MazeLevel(
             walls=walls.view(n, h, w),
-            agent_pos=_to_xy(agent, w),
+            agent_pos=to_xy(agent, w),
             agent_dir=levels.agent_dir.clone(),
-            goal_pos=_to_xy(goal, w),
+            goal_pos=to_xy(goal, w),
             batch_size=[n],
         )
 

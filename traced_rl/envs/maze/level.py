@@ -274,6 +274,16 @@ class MazeLevel:
         """Whether the goal is reachable from the agent start, ``bool[*B]``."""
         return _bfs(self.walls, self.agent_pos, target=self.goal_pos) >= 0
 
+    def metrics(self) -> dict[str, torch.Tensor]:
+        """``num_blocks``, ``shortest_path_length`` and ``solvable`` (``[*B]`` each) from one BFS."""
+        h, w = self.grid_shape
+        d = _bfs(self.walls, self.agent_pos, target=self.goal_pos)
+        return {
+            "num_blocks": self.num_blocks(),
+            "shortest_path_length": torch.where(d < 0, torch.full_like(d, unsolvable_length(h, w)), d),
+            "solvable": d >= 0,
+        }
+
 
 def _bfs(walls: torch.Tensor, source: torch.Tensor, target: torch.Tensor | None) -> torch.Tensor:
     """Batched breadth-first search on the 4-connected grid.
@@ -331,29 +341,40 @@ def _bfs(walls: torch.Tensor, source: torch.Tensor, target: torch.Tensor | None)
 
 
 def _bfs_bits(walls: torch.Tensor, src: torch.Tensor, tgt: torch.Tensor) -> torch.Tensor:
-    """Distance from ``src`` to ``tgt`` with each grid row packed into one int64 (W <= 62)."""
+    """Distance from ``src`` to ``tgt`` with each grid row packed into one int64 (W <= 62).
+
+    Every 8 rings the levels already settled (target reached or frontier empty) are
+    dropped from the working set: most levels finish long before the slowest one.
+    """
     n, h, w = walls.shape
     dev = walls.device
-    weights = torch.bitwise_left_shift(torch.ones(w, dtype=torch.int64, device=dev),
-                                       torch.arange(w, device=dev))
-    free = ((~walls).long() * weights).sum(-1)  # [n, h]
+    bits = torch.bitwise_left_shift(torch.ones(w, dtype=torch.int64, device=dev), torch.arange(w, device=dev))
+    open_cells = ((~walls).long() * bits).sum(-1)  # [n, h]
     ar = torch.arange(n, device=dev)
-    one = torch.ones(n, dtype=torch.int64, device=dev)
     frontier = torch.zeros(n, h, dtype=torch.int64, device=dev)
-    frontier[ar, src[:, 1]] = torch.bitwise_left_shift(one, src[:, 0])
-    frontier &= free
-    reached = frontier.clone()
-    tbit = torch.bitwise_left_shift(one, tgt[:, 0])
-    trow = tgt[:, 1]
-    dist = torch.where((reached[ar, trow] & tbit) != 0, 0, -1)
-    zero_row = torch.zeros(n, 1, dtype=torch.int64, device=dev)
+    frontier[ar, src[:, 1]] = torch.bitwise_left_shift(torch.ones_like(src[:, 0]), src[:, 0])
+    frontier &= open_cells
+    unreached = open_cells ^ frontier
+    tbit = torch.bitwise_left_shift(torch.ones_like(tgt[:, 0]), tgt[:, 0])
+    trow = tgt[:, 1:2]
+    dist = torch.where((frontier.gather(1, trow).squeeze(1) & tbit) != 0, 0, -1)
+    out = dist.clone()
+    alive_idx = ar  # original index of each working row
     for k in range(1, h * w + 1):
         grow = (frontier << 1) | (frontier >> 1)
-        grow = grow | torch.cat([zero_row, frontier[:, :-1]], 1) | torch.cat([frontier[:, 1:], zero_row], 1)
-        frontier = grow & free & ~reached
-        reached |= frontier
-        hit = (dist < 0) & ((frontier[ar, trow] & tbit) != 0)
-        dist = torch.where(hit, k, dist)
-        if not bool(((dist < 0) & (frontier != 0).any(1)).any()):
-            break
-    return dist
+        grow[:, 1:] |= frontier[:, :-1]
+        grow[:, :-1] |= frontier[:, 1:]
+        frontier = grow & unreached
+        unreached ^= frontier
+        dist = torch.where((frontier.gather(1, trow).squeeze(1) & tbit) != 0, k, dist)
+        if k % 8 == 0 or k == h * w:
+            alive = (dist < 0) & (frontier != 0).any(1)
+            out[alive_idx] = dist
+            if not bool(alive.any()):
+                break
+            if int(alive.sum()) < 0.75 * alive.numel():
+                keep = alive.nonzero().squeeze(1)
+                frontier, unreached, dist = frontier[keep], unreached[keep], dist[keep]
+                tbit, trow, alive_idx = tbit[keep], trow[keep], alive_idx[keep]
+    out[alive_idx] = dist
+    return out

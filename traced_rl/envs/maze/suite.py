@@ -39,6 +39,8 @@ from pathlib import Path
 import torch
 
 from traced_rl.envs.maze.env import MazeEnv
+from traced_rl.envs.maze.generators import pick_cells as _pick_cells
+from traced_rl.envs.maze.generators import to_xy as _xy
 from traced_rl.envs.maze.level import MazeLevel, parse_layout
 
 __all__ = [
@@ -92,19 +94,6 @@ def _repeat(level: MazeLevel, n: int) -> MazeLevel:
 def _check_n(n: int) -> None:
     if n < 0:
         raise ValueError(f"n must be >= 0, got {n}")
-
-
-def _pick_cells(allowed: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
-    """One uniformly random allowed cell per row of ``allowed`` (``bool[B, C]``), ``int64[B]``.
-
-    Argmax of uniform noise over the allowed cells: a uniform draw that vectorizes.
-    """
-    noise = torch.rand(allowed.shape, generator=generator)
-    return torch.where(allowed, noise, -1.0).argmax(-1)
-
-
-def _xy(flat: torch.Tensor, width: int) -> torch.Tensor:
-    return torch.stack([flat % width, flat // width], -1)
 
 
 def _const_pos(x: int, y: int, n: int) -> torch.Tensor:

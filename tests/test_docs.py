@@ -1,0 +1,26 @@
+"""The code the README shows runs as written."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def test_readme_python_snippets_run():
+    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+    assert blocks, "README has no python example"
+    for block in blocks:
+        namespace: dict = {}
+        exec(compile(block, str(README), "exec"), namespace)
+    assert namespace["rollout"].shape == (16, 256)
+    assert namespace["children"].shape == (16,)
+
+
+def test_readme_first_lines_are_the_setup_commands():
+    lines = README.read_text().splitlines()
+    head = "\n".join(lines[:8])
+    assert 'pip install -e ".[dev]"' in head
+    assert "pytest -q" in head
+    assert "python -m traced_rl.envs.maze.render --suite minigrid --out levels.png" in head
