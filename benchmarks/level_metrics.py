@@ -58,7 +58,7 @@ def main() -> None:
     walls = levels.walls.tolist()
     starts = [tuple(p) for p in levels.agent_pos.tolist()]
     goals = [tuple(p) for p in levels.goal_pos.tolist()]
-    loop = median_time(lambda: [python_bfs(w, s, g) for w, s, g in zip(walls, starts, goals)], repeats=3)
+    loop = median_time(lambda: [python_bfs(w, s, g) for w, s, g in zip(walls, starts, goals, strict=True)], repeats=3)
     print(f"machine: {platform.machine()}, {torch.get_num_threads()} thread(s), torch {torch.__version__}, "
           f"{args.levels} levels 15x15")
     print("| metric pass | ms |")

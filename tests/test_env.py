@@ -338,3 +338,21 @@ def test_fast_maybe_reset_equals_torchrl_generic_path():
         assert (td_f == td_g).all(), td_f
         assert (out_f == out_g).all()
     assert resets >= 6
+
+
+def test_levels_pass_through_a_transformed_env():
+    from torchrl.envs import Compose, InitTracker, StepCounter, TransformedEnv
+
+    env = TransformedEnv(MazeEnv(4, 9, max_steps=12, seed=0), Compose(InitTracker(), StepCounter()))
+    levels = ClutterGenerator(9, max_walls=10, seed=1).sample(4)
+    ids = torch.tensor([5, 6, 7, 8])
+    check_env_specs(env)
+    torch.manual_seed(0)  # rollout() draws random actions from the global RNG
+    ro = env.rollout(30, break_when_any_done=False, tensordict=env.reset(levels=levels, level_ids=ids))
+    assert (ro["level_id"] == ids.unsqueeze(1)).all()
+    # InitTracker marks the first step and every restart after a done
+    done = ro["next", "done"].squeeze(-1)
+    assert int(ro["is_init"].sum()) == 4 + int(done[:, :-1].sum())
+    assert int(ro["step_count"].max()) <= 11  # truncation at 12 steps restarts the counter
+    assert done.sum(1).min() >= 2
+    assert (env.base_env.levels.to_tensordict() == levels.to_tensordict()).all()
