@@ -15,6 +15,8 @@ from traced_rl.envs.maze import (
     make_generator,
 )
 
+from .strategies import maze_levels
+
 
 def _same(a: MazeLevel, b: MazeLevel) -> bool:
     return bool((a.to_tensordict() == b.to_tensordict()).all())
@@ -121,28 +123,9 @@ def test_editor_rejects_invalid_parents():
         MazeEditor(seed=0).mutate(bad)
 
 
-@st.composite
-def dense_levels(draw):
-    """Levels from empty to almost fully walled, on small grids where edits often collide."""
-    h = draw(st.integers(4, 9))
-    w = draw(st.integers(4, 9))
-    n = draw(st.integers(1, 8))
-    g = torch.Generator().manual_seed(draw(st.integers(0, 2**31 - 1)))
-    density = draw(st.sampled_from([0.0, 0.3, 0.8, 1.0]))
-    level = MazeLevel.empty(h, w, batch_size=[n])
-    level.walls[:, 1:-1, 1:-1] = torch.rand(n, h - 2, w - 2, generator=g) < density
-    cells = torch.rand(n, (h - 2) * (w - 2), generator=g).argsort(-1)[:, :2]
-    xy = torch.stack([cells % (w - 2) + 1, cells // (w - 2) + 1], -1)
-    level.agent_pos, level.goal_pos = xy[:, 0].clone(), xy[:, 1].clone()
-    ar = torch.arange(n)
-    level.walls[ar, level.agent_pos[:, 1], level.agent_pos[:, 0]] = False
-    level.walls[ar, level.goal_pos[:, 1], level.goal_pos[:, 0]] = False
-    level.agent_dir = torch.randint(0, 4, (n,), generator=g)
-    return level
-
-
 @settings(max_examples=150, deadline=None)
-@given(dense_levels(), st.integers(1, 12), st.integers(0, 2**31 - 1))
+# levels from empty to fully walled, on small grids where edits often collide
+@given(maze_levels(heights=(4, 9), widths=(4, 9), max_batch=8, densities=[0.0, 0.3, 0.8, 1.0]), st.integers(1, 12), st.integers(0, 2**31 - 1))
 def test_editor_never_produces_an_invalid_level(parents, num_edits, seed):
     children = MazeEditor(num_edits=num_edits, seed=seed).mutate(parents)
     children.validate(expected_shape=parents.grid_shape)  # border, in-grid, not in wall, agent != goal

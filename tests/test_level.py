@@ -7,10 +7,11 @@ from collections import deque
 import pytest
 import torch
 from hypothesis import given, settings
-from hypothesis import strategies as st
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 
 from traced_rl.envs.maze import MazeLevel, unsolvable_length
+
+from .strategies import maze_levels
 
 ROOM = """
 ; a comment line
@@ -38,26 +39,6 @@ def python_bfs(walls, start, goal) -> int:
                 dist[(nx, ny)] = dist[(x, y)] + 1
                 queue.append((nx, ny))
     return -1
-
-
-@st.composite
-def random_levels(draw, max_batch=6):
-    h = draw(st.integers(4, 16))
-    w = draw(st.integers(4, 70))  # wider than 62 exercises the unpacked BFS path
-    n = draw(st.integers(1, max_batch))
-    seed = draw(st.integers(0, 2**31 - 1))
-    density = draw(st.floats(0.0, 0.6))
-    g = torch.Generator().manual_seed(seed)
-    level = MazeLevel.empty(h, w, batch_size=[n])
-    inner = torch.rand(n, h - 2, w - 2, generator=g) < density
-    level.walls[:, 1:-1, 1:-1] = inner
-    cells = torch.rand(n, (h - 2) * (w - 2), generator=g).argsort(-1)[:, :2]
-    xy = torch.stack([cells % (w - 2) + 1, cells // (w - 2) + 1], -1)
-    level.agent_pos, level.goal_pos = xy[:, 0].clone(), xy[:, 1].clone()
-    ar = torch.arange(n)
-    level.walls[ar, level.agent_pos[:, 1], level.agent_pos[:, 0]] = False
-    level.walls[ar, level.goal_pos[:, 1], level.goal_pos[:, 0]] = False
-    return level.validate()
 
 
 def test_text_round_trip_and_fields():
@@ -88,7 +69,7 @@ def test_unsolvable_sentinel_matches_reference_on_15x15():
 
 
 @settings(max_examples=60, deadline=None)
-@given(random_levels())
+@given(maze_levels(widths=(4, 70)))  # wider than 62 exercises the unpacked BFS
 def test_batched_bfs_equals_python_bfs(levels):
     lengths = levels.shortest_path_length(unsolvable=-1)
     dist_maps = levels.distance_map()
