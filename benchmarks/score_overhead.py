@@ -1,0 +1,209 @@
+"""What regret scoring costs next to the rest of a TRACED cycle, on one [16, 256] maze batch.
+
+Times, in the same run: a student rollout (16 envs x 256 steps), one PPO update of a
+stand-in for the paper's maze agent (conv 3->16 + direction embedding -> LSTM 256 ->
+32-unit heads; 5 epochs, one minibatch of whole sequences), PVL, and ATPL (pre-update
+scoring + one AdamW step of the official-size transition model), then the share of a
+TRACED cycle that ATPL adds.
+
+Then whole cycles, ACCEL (PVL only) against TRACED (PVL + ATPL), interleaved: a replay
+cycle of the reference loop (spec §3.1) has a replay rollout, a PPO update and an
+edited-children rollout, and with replay probability p = 0.8 there are on average
+(1 - p) / p = 0.25 exploration rollouts per replay cycle; every rollout is scored and
+trains the transition model. The replay batch is scored while the PPO update runs
+(``RegretScore.submit``); with ``background=True`` the transition model's backward pass
+and optimizer step also run behind the next rollout.
+
+    python benchmarks/score_overhead.py [--threads 1] [--repeats 3] [--cycles 4]
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import time
+
+import torch
+from torch import nn
+
+from traced_rl.envs.maze import ClutterGenerator, MazeEditor, MazeEnv
+from traced_rl.scoring import (
+    ImageTransitionModel,
+    PositiveValueLoss,
+    RegretScore,
+    TransitionPredictionLoss,
+)
+
+
+class StandInAgent(nn.Module):
+    """Same shapes as the paper's maze actor-critic (spec §7.1), plain torch."""
+
+    def __init__(self, hidden: int = 256):
+        super().__init__()
+        self.conv = nn.Sequential(nn.Conv2d(3, 16, 3), nn.Flatten(), nn.ReLU())
+        self.dir = nn.Linear(4, 5)
+        self.lstm = nn.LSTM(149, hidden, batch_first=True)
+        self.actor = nn.Sequential(nn.Linear(hidden, 32), nn.Tanh(), nn.Linear(32, 7))
+        self.critic = nn.Sequential(nn.Linear(hidden, 32), nn.Tanh(), nn.Linear(32, 1))
+
+    def features(self, image: torch.Tensor, direction: torch.Tensor) -> torch.Tensor:
+        lead = image.shape[:-3]
+        x = image.flatten(0, len(lead) - 1).movedim(-1, 1).float() / 10
+        d = nn.functional.one_hot(direction.flatten(), 4).float()
+        return torch.cat([self.conv(x), self.dir(d)], -1).view(*lead, 149)
+
+    def forward(self, image, direction, state=None):
+        out, state = self.lstm(self.features(image, direction), state)
+        return self.actor(out), self.critic(out).squeeze(-1), state
+
+
+def rollout(env: MazeEnv, agent: StandInAgent, steps: int) -> tuple[object, float]:
+    start = time.perf_counter()
+    td = env.reset()
+    state, frames = None, []
+    with torch.no_grad():
+        for _ in range(steps):
+            logits, value, state = agent(td["image"].unsqueeze(1), td["direction"].unsqueeze(1), state)
+            td["action"] = torch.distributions.Categorical(logits=logits.squeeze(1)).sample()
+            td["state_value"] = value.squeeze(1)
+            out, td = env.step_and_maybe_reset(td)
+            frames.append(out)
+            keep = (~out["next", "done"]).float().view(1, -1, 1)
+            state = (state[0] * keep, state[1] * keep)  # reset memory at episode ends
+    batch = torch.stack(frames, 1)
+    return batch, time.perf_counter() - start
+
+
+def ppo_update(agent: StandInAgent, opt: torch.optim.Optimizer, batch, epochs: int = 5) -> float:
+    start = time.perf_counter()
+    adv = batch["advantage"].squeeze(-1)
+    adv = (adv - adv.mean()) / (adv.std() + 1e-5)
+    ret = batch["value_target"].squeeze(-1)
+    old_logp = torch.randn_like(adv) * 0.1 - 2.0
+    old_v = batch["state_value"].squeeze(-1)
+    for _ in range(epochs):
+        logits, value, _ = agent(batch["image"], batch["direction"])
+        logp = torch.distributions.Categorical(logits=logits).log_prob(batch["action"])
+        ratio = (logp - old_logp).exp()
+        pg = -torch.min(ratio * adv, ratio.clamp(0.8, 1.2) * adv).mean()
+        v_clip = old_v + (value - old_v).clamp(-0.2, 0.2)
+        vf = 0.5 * torch.max((value - ret) ** 2, (v_clip - ret) ** 2).mean()
+        opt.zero_grad()
+        (pg + 0.5 * vf).backward()
+        nn.utils.clip_grad_norm_(agent.parameters(), 0.5)
+        opt.step()
+    return time.perf_counter() - start
+
+
+def gae(batch, gamma: float = 0.995, lmbda: float = 0.95) -> None:
+    """Simple GAE so the scores have advantages (not timed: every algorithm pays it)."""
+    r = batch["next", "reward"].squeeze(-1)
+    v = batch["state_value"]
+    done = batch["next", "done"].squeeze(-1).float()
+    adv = torch.zeros_like(v)
+    last = torch.zeros_like(v[:, 0])
+    for t in reversed(range(v.shape[1])):
+        nv = v[:, t + 1] if t + 1 < v.shape[1] else torch.zeros_like(last)
+        delta = r[:, t] + gamma * nv * (1 - done[:, t]) - v[:, t]
+        last = delta + gamma * lmbda * (1 - done[:, t]) * last
+        adv[:, t] = last
+    batch["advantage"] = adv.unsqueeze(-1)
+    batch["value_target"] = (adv + v).unsqueeze(-1)
+
+
+def timed(fn) -> float:
+    start = time.perf_counter()
+    fn()
+    return time.perf_counter() - start
+
+
+def cycles(env, agent, opt, score: RegretScore, num: int, steps: int) -> float:
+    """Seconds per PPO update of the reference cycle: replay rollout, PPO update (scoring
+    may overlap it), children rollout, and an exploration rollout every 4th update."""
+    start = time.perf_counter()
+    for k in range(num):
+        batch, _ = rollout(env, agent, steps)
+        gae(batch)
+        pending = score.submit(batch, "replay")
+        ppo_update(agent, opt, batch)
+        pending.result()
+        for kind in ("edit", "new") if k % 4 == 0 else ("edit",):
+            batch, _ = rollout(env, agent, steps)
+            gae(batch)
+            score(batch, kind)
+    if score.transition is not None:
+        score.transition.wait()
+    return (time.perf_counter() - start) / num
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--repeats", type=int, default=3, help="rounds (medians are reported)")
+    parser.add_argument("--cycles", type=int, default=4, help="PPO updates per variant and round")
+    parser.add_argument("--num-envs", type=int, default=16)
+    parser.add_argument("--steps", type=int, default=256)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+
+    env = MazeEnv(args.num_envs, 15, max_steps=250, seed=0)
+    env.reset(levels=MazeEditor(seed=0).mutate(ClutterGenerator(15, seed=0).sample(args.num_envs)))
+    agent = StandInAgent()
+    opt = torch.optim.Adam(agent.parameters(), lr=1e-4, eps=1e-5)
+
+    def atpl(**kw) -> TransitionPredictionLoss:
+        return TransitionPredictionLoss(ImageTransitionModel(), **kw)
+
+    # 1) the parts, one [N, T] batch each
+    pvl = PositiveValueLoss()
+    parts = {"float32": atpl(), "bfloat16 autocast": atpl(autocast_dtype=torch.bfloat16)}
+    times: dict[str, list[float]] = {}
+    for r in range(args.repeats + 1):  # round 0 warms up
+        batch, t_roll = rollout(env, agent, args.steps)
+        gae(batch)
+        row = {"student rollout (16 x 256 steps)": t_roll,
+               "PPO update (5 epochs)": ppo_update(agent, opt, batch),
+               "PVL": timed(lambda b=batch: pvl(b))}
+        for name, module in parts.items():
+            row[f"ATPL score + train step, {name}"] = timed(lambda b=batch, m=module: m(b, train=True))
+            row[f"ATPL score only, {name}"] = timed(lambda b=batch, m=module: m(b, train=False))
+        for k, v in row.items():
+            if r:
+                times.setdefault(k, []).append(v)
+
+    # 2) whole cycles, ACCEL vs TRACED variants, interleaved per round
+    variants = {
+        "ACCEL (PVL)": lambda: RegretScore("pvl", alpha=0.0),
+        "TRACED, float32, inline": lambda: RegretScore("pvl", atpl(), alpha=1.0),
+        "TRACED, float32, background": lambda: RegretScore("pvl", atpl(background=True), alpha=1.0),
+        "TRACED, bfloat16, background": lambda: RegretScore(
+            "pvl", atpl(background=True, autocast_dtype=torch.bfloat16), alpha=1.0),
+    }
+    scores = {name: make() for name, make in variants.items()}
+    per_cycle: dict[str, list[float]] = {name: [] for name in variants}
+    for r in range(args.repeats + 1):
+        for name, score in scores.items():
+            t = cycles(env, agent, opt, score, args.cycles, args.steps)
+            if r:
+                per_cycle[name].append(t)
+
+    print(f"machine: {platform.machine()}, {torch.get_num_threads()} thread(s), torch {torch.__version__}; "
+          f"batch [{args.num_envs}, {args.steps}], medians of {args.repeats} rounds")
+    print("| part | ms |")
+    print("|---|---:|")
+    for k, v in times.items():
+        print(f"| {k} | {statistics.median(v) * 1e3:.1f} |")
+    base = statistics.median(per_cycle["ACCEL (PVL)"])
+    print(f"\nper PPO update: replay rollout + update + children rollout (+ an exploration rollout every 4th); "
+          f"{args.cycles} updates per round")
+    print("| variant | s per PPO update | vs ACCEL | ATPL share of the cycle |")
+    print("|---|---:|---:|---:|")
+    for name, v in per_cycle.items():
+        t = statistics.median(v)
+        print(f"| {name} | {t:.3f} | {t / base:.3f} | {max(t - base, 0) / t:.1%} |")
+
+
+if __name__ == "__main__":
+    main()

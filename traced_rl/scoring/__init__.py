@@ -1,0 +1,35 @@
+"""Regret scores on collected batches: PVL, MaxMC, |advantage|, entropy, ATPL, and their sum."""
+
+from traced_rl.scoring.atpl import (
+    ImageTransitionModel,
+    TransitionPredictionLoss,
+    VectorTransitionModel,
+)
+from traced_rl.scoring.episodes import Episodes, find_episodes, per_level_mean
+from traced_rl.scoring.regret import RegretScore
+from traced_rl.scoring.value import (
+    SCORES,
+    EpisodeScore,
+    MaxMC,
+    PolicyEntropy,
+    PositiveValueLoss,
+    ValueL1,
+    make_score,
+)
+
+__all__ = [
+    "SCORES",
+    "EpisodeScore",
+    "Episodes",
+    "ImageTransitionModel",
+    "MaxMC",
+    "PolicyEntropy",
+    "PositiveValueLoss",
+    "RegretScore",
+    "TransitionPredictionLoss",
+    "ValueL1",
+    "VectorTransitionModel",
+    "find_episodes",
+    "make_score",
+    "per_level_mean",
+]

@@ -1,0 +1,110 @@
+"""`RegretScore`: TRACED's approximated regret, ``value score + α · ATPL`` (paper eq. 3).
+
+Both parts are per-episode means (the paper's definitions); ``reduction`` picks how an
+episode's score is formed:
+
+* ``"mean"`` (default, the paper): ``s_ep = V_ep + α · ATPL_ep``;
+* ``"episode_sum"`` (the official code, spec §1.4 step 4): ``s_ep = T_ep · (V_ep + α · ATPL_ep)``,
+  because it stores a running sum without dividing by the step count; needed to
+  reproduce its numbers.
+
+A level's score is the mean of ``s_ep`` over its complete episodes in the batch. With
+``α = 0`` the transition model is never called (no cost).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from concurrent.futures import Future
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from traced_rl.scoring.atpl import TransitionPredictionLoss
+from traced_rl.scoring.episodes import per_level_mean
+from traced_rl.scoring.value import EpisodeScore, make_score
+
+__all__ = ["RegretScore", "REDUCTIONS", "ROLLOUT_KINDS"]
+
+REDUCTIONS = ("mean", "episode_sum")
+ROLLOUT_KINDS = ("new", "replay", "edit")
+
+
+class RegretScore(TensorDictModuleBase):
+    """Approximated regret per level: ``value_score + alpha * ATPL``.
+
+    Args:
+        value_score: an :class:`EpisodeScore` or its config name (default ``"pvl"``).
+        transition: the ATPL module; required when ``alpha != 0``.
+        alpha: ATPL weight α (1.0 maze, 1.5 BipedalWalker in the paper).
+        reduction: ``"mean"`` or ``"episode_sum"`` (see the module docstring).
+        train_transition_on: rollout kinds (``"new"``, ``"replay"``, ``"edit"``) on which the
+            transition model trains (if its own ``train`` flag is on); default all three,
+            as the official code.
+
+    Output (``[num_levels]``): ``level_id``, ``score``, ``num_episodes``, ``value_score`` and
+    ``atpl`` (their per-level means), plus ``max_return`` for MaxMC.
+    """
+
+    def __init__(self, value_score: EpisodeScore | str = "pvl", transition: TransitionPredictionLoss | None = None,
+                 *, alpha: float = 1.0, reduction: str = "mean",
+                 train_transition_on: Iterable[str] = ROLLOUT_KINDS):
+        super().__init__()
+        if reduction not in REDUCTIONS:
+            raise ValueError(f"reduction must be one of {REDUCTIONS}, got {reduction!r}")
+        if alpha != 0 and transition is None:
+            raise ValueError("alpha != 0 needs a transition model (a TransitionPredictionLoss)")
+        train_on = tuple(train_transition_on)
+        unknown = set(train_on) - set(ROLLOUT_KINDS)
+        if unknown:
+            raise ValueError(f"unknown rollout kinds {sorted(unknown)} in train_transition_on; use {ROLLOUT_KINDS}")
+        self.value_score = make_score(value_score) if isinstance(value_score, str) else value_score
+        self.transition = transition
+        self.alpha, self.reduction, self.train_transition_on = float(alpha), reduction, train_on
+        self.in_keys = list(dict.fromkeys([*self.value_score.in_keys, *(transition.in_keys if transition else [])]))
+        self.out_keys = ["level_id", "score", "num_episodes", "value_score", "atpl"]
+
+    def submit(self, batch: TensorDictBase, rollout_kind: str | None = None) -> Future:
+        """Like calling the module, but returns a future of the per-level tensordict.
+
+        The value score is computed now; ATPL may still be running (with a background
+        transition model), so the caller can overlap it, e.g. with the PPO update.
+        """
+        if rollout_kind is not None and rollout_kind not in ROLLOUT_KINDS:
+            raise ValueError(f"rollout_kind must be one of {ROLLOUT_KINDS}, got {rollout_kind!r}")
+        episodes = self.value_score.episodes(batch)
+        value = self.value_score.episode_scores(batch, episodes)
+        extra = self.value_score.level_extras(batch, episodes)
+        if self.alpha != 0:
+            train = self.transition.train_default and (
+                rollout_kind is None or rollout_kind in self.train_transition_on)
+            atpl_ready = self.transition.submit_episode_scores(batch, episodes, train=train)
+        else:
+            atpl_ready = Future()
+            atpl_ready.set_result(torch.zeros_like(value))
+        out: Future = Future()
+
+        def finish(done: Future) -> None:
+            try:
+                atpl = done.result().to(value.device)
+                score = value + self.alpha * atpl
+                if self.reduction == "episode_sum":
+                    score = score * episodes.length.to(score.dtype)
+                parts = {"value_score": (value, "mean"), "atpl": (atpl, "mean"), **extra}
+                out.set_result(per_level_mean(episodes.level_id, score, episodes.complete, extra=parts))
+            except BaseException as err:
+                out.set_exception(err)
+
+        atpl_ready.add_done_callback(finish)
+        return out
+
+    def forward(self, batch: TensorDictBase, rollout_kind: str | None = None) -> TensorDict:
+        """Scores of the batch's levels.
+
+        Args:
+            rollout_kind: ``"new"``, ``"replay"`` or ``"edit"``: the transition model trains on
+                this batch if its ``train`` flag is on and the kind is in
+                ``train_transition_on``; ``None``: its ``train`` flag alone decides.
+        """
+        return self.submit(batch, rollout_kind).result()
