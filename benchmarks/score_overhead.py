@@ -11,8 +11,8 @@ cycle of the reference loop (spec §3.1) has a replay rollout, a PPO update and 
 edited-children rollout, and with replay probability p = 0.8 there are on average
 (1 - p) / p = 0.25 exploration rollouts per replay cycle; every rollout is scored and
 trains the transition model. The replay batch is scored while the PPO update runs
-(``RegretScore.submit``); with ``background=True`` the transition model's backward pass
-and optimizer step also run behind the next rollout.
+(``RegretScore.submit``); with ``background="thread" | "process"`` the transition model's
+backward pass and optimizer step also run behind the next rollout.
 
     python benchmarks/score_overhead.py [--threads 1] [--repeats 3] [--cycles 4]
 """
@@ -177,9 +177,10 @@ def main() -> None:
     variants = {
         "ACCEL (PVL)": lambda: RegretScore("pvl", alpha=0.0),
         "TRACED, float32, inline": lambda: RegretScore("pvl", atpl(), alpha=1.0),
-        "TRACED, float32, background": lambda: RegretScore("pvl", atpl(background=True), alpha=1.0),
-        "TRACED, bfloat16, background": lambda: RegretScore(
-            "pvl", atpl(background=True, autocast_dtype=torch.bfloat16), alpha=1.0),
+        "TRACED, float32, thread": lambda: RegretScore("pvl", atpl(background="thread"), alpha=1.0),
+        "TRACED, float32, process": lambda: RegretScore("pvl", atpl(background="process"), alpha=1.0),
+        "TRACED, bfloat16, process": lambda: RegretScore(
+            "pvl", atpl(background="process", autocast_dtype=torch.bfloat16), alpha=1.0),
     }
     scores = {name: make() for name, make in variants.items()}
     per_cycle: dict[str, list[float]] = {name: [] for name in variants}
@@ -188,6 +189,9 @@ def main() -> None:
             t = cycles(env, agent, opt, score, args.cycles, args.steps)
             if r:
                 per_cycle[name].append(t)
+    for score in scores.values():
+        if score.transition is not None:
+            score.transition.close()
 
     print(f"machine: {platform.machine()}, {torch.get_num_threads()} thread(s), torch {torch.__version__}; "
           f"batch [{args.num_envs}, {args.steps}], medians of {args.repeats} rounds")

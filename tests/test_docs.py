@@ -24,3 +24,15 @@ def test_readme_first_lines_are_the_setup_commands():
     assert 'pip install -e ".[dev]"' in head
     assert "pytest -q" in head
     assert "python -m traced_rl.envs.maze.render --suite minigrid --out levels.png" in head
+
+
+def test_scores_doc_snippet_runs_in_a_plain_torchrl_pipeline(capsys):
+    doc = Path(__file__).resolve().parents[1] / "docs" / "scores.md"
+    blocks = re.findall(r"```python\n(.*?)```", doc.read_text(), flags=re.S)
+    assert len(blocks) == 1
+    namespace: dict = {}
+    exec(compile(blocks[0], str(doc), "exec"), namespace)
+    scores = namespace["scores"]
+    assert set(scores.keys()) >= {"level_id", "score", "num_episodes", "value_score", "atpl"}
+    assert (scores["num_episodes"] > 0).all() and (scores["atpl"] > 0).all()
+    assert len(capsys.readouterr().out.strip().splitlines()) == 2  # one line per batch

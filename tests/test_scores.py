@@ -332,3 +332,33 @@ def test_regret_score_bad_config():
         RegretScore("pvl", alpha=0.0, train_transition_on=("warmup",))
     with pytest.raises(ValueError, match="rollout_kind must be one of"):
         RegretScore("pvl", alpha=0.0)(batch(**PVL_BATCH), rollout_kind="eval")
+
+
+def test_process_worker_gives_identical_results_and_checkpoints():
+    from traced_rl.scoring import ImageTransitionModel
+
+    ro = _maze_rollout()
+    torch.manual_seed(5)
+    inline = TransitionPredictionLoss(ImageTransitionModel())
+    torch.manual_seed(5)
+    remote = TransitionPredictionLoss(ImageTransitionModel(), background="process")
+    try:
+        for _ in range(2):
+            a, b = inline(ro), remote(ro)
+            assert torch.equal(a["score"], b["score"])
+        state = remote.training_state()  # waits for the child's training, refreshes .model
+        assert all(torch.equal(p, q) for p, q in zip(inline.model.parameters(), remote.model.parameters(),
+                                                      strict=True))
+        # restoring an earlier state in the child changes what it scores next
+        fresh = TransitionPredictionLoss(ImageTransitionModel())
+        remote.load_training_state(fresh.training_state())
+        assert torch.equal(remote(ro, train=False)["score"], fresh(ro, train=False)["score"])
+        remote.load_training_state(state)
+        assert torch.equal(remote(ro, train=False)["score"], inline(ro, train=False)["score"])
+    finally:
+        remote.close()
+
+
+def test_background_mode_is_validated():
+    with pytest.raises(ValueError, match="background must be"):
+        TransitionPredictionLoss(zero_vector_model(), background="gpu")

@@ -24,7 +24,9 @@ Python loop over episodes is needed.
 
 from __future__ import annotations
 
+import copy
 import math
+import weakref
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -226,14 +228,18 @@ class TransitionPredictionLoss(TensorDictModuleBase):
     ``num_episodes``) of pre-update ATPL over complete episodes and, with ``train=True``,
     then takes an optimizer step on the same forward pass.
 
-    With ``background=True`` the model runs in one worker thread: a call returns as soon
-    as the scores are computed and the backward pass and optimizer step go on behind it,
-    overlapping whatever the caller does next (the next rollout, the PPO update). Work is
-    queued in call order, so each batch is still scored by the model trained on all
-    earlier batches and results are identical to ``background=False``. :meth:`submit`
-    returns a future instead of blocking at all; :meth:`wait` waits for pending training
-    (``state_dict`` does it for you). Keep ``torch.set_num_threads(1)`` on 2-core machines
-    so the two threads use one core each.
+    With ``background="thread"`` (or ``True``) the model runs in one worker thread, with
+    ``background="process"`` in a child process: a call returns as soon as the scores are
+    computed and the backward pass and optimizer step go on behind it, overlapping
+    whatever the caller does next (the next rollout, the PPO update). Work is queued in
+    call order, so each batch is still scored by the model trained on all earlier batches
+    and results are identical to ``background=False``. :meth:`submit` returns a future
+    instead of blocking at all; :meth:`wait` waits for pending training. A thread shares
+    Python's GIL with the caller (on 2 cores it slows the student's PPO update by ~18%);
+    a process does not, but costs a few seconds to start and keeps its own copy of the
+    model: use :meth:`training_state` / :meth:`load_training_state` (or ``state_dict``,
+    which syncs first) to checkpoint. Keep ``torch.set_num_threads(1)`` on 2-core
+    machines so the two workers use one core each.
 
     Args:
         model: an :class:`ImageTransitionModel` or :class:`VectorTransitionModel`.
@@ -247,14 +253,14 @@ class TransitionPredictionLoss(TensorDictModuleBase):
         autocast_dtype: run the model under ``torch.autocast`` with this dtype (e.g.
             ``torch.bfloat16``: ~2x faster on CPUs with AMX and on GPUs); default ``None``
             keeps float32, as the official code. Losses are always float32.
-        background: run the model in a worker thread (see above). Default False.
+        background: ``False`` (inline), ``"thread"`` / ``True`` or ``"process"`` (see above).
     """
 
     def __init__(self, model: _TransitionModel, *, obs_key: NestedKey = "image",
                  action_key: NestedKey = "action", loss: str | None = None, lr: float = 1e-4,
                  weight_decay: float = 1e-5, max_grad_norm: float = 0.5, train: bool = True,
                  train_on_incomplete: bool = False, steps_per_batch: int = 1,
-                 autocast_dtype: torch.dtype | None = None, background: bool = False,
+                 autocast_dtype: torch.dtype | None = None, background: bool | str = False,
                  done_key: NestedKey = ("next", "done"), level_id_key: NestedKey = "level_id",
                  is_init_key: NestedKey = "is_init"):
         super().__init__()
@@ -277,8 +283,22 @@ class TransitionPredictionLoss(TensorDictModuleBase):
         self.optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
         #: training loss of the last finished training call (a float), for logging
         self.last_train_loss: float | None = None
-        self._worker = ThreadPoolExecutor(1, thread_name_prefix="atpl") if background else None
+        mode = {False: None, None: None, True: "thread", "thread": "thread", "process": "process"}.get(background, "?")
+        if mode == "?":
+            raise ValueError(f"background must be False, 'thread' or 'process', got {background!r}")
+        self.background = mode
+        self._worker = ThreadPoolExecutor(1, thread_name_prefix="atpl") if mode == "thread" else None
         self._pending: Future | None = None  # the last queued job (scores + training)
+        self._process = None
+        if mode == "process":
+            from traced_rl.scoring.worker import ProcessWorker
+
+            config = dict(obs_key=obs_key, action_key=action_key, loss=loss, lr=lr, weight_decay=weight_decay,
+                          max_grad_norm=max_grad_norm, train=train, train_on_incomplete=train_on_incomplete,
+                          steps_per_batch=steps_per_batch, autocast_dtype=autocast_dtype, done_key=done_key,
+                          level_id_key=level_id_key, is_init_key=is_init_key)
+            self._process = ProcessWorker(model, config)
+            weakref.finalize(self, self._process.close)
 
     # ------------------------------------------------------------------ inputs
     def episodes(self, batch: TensorDictBase) -> Episodes:
@@ -368,6 +388,8 @@ class TransitionPredictionLoss(TensorDictModuleBase):
         train = self.train_default if train is None else train
         inputs = self._inputs(batch)
         tr = Transitions(episodes, episodes.complete | (train and self.train_on_incomplete))
+        if self._process is not None:
+            return self._process.submit(inputs, tr, episodes.num_segments, train)
         scores_ready: Future = Future()
         if self._worker is None:
             self._run(inputs, tr, episodes.num_segments, train, scores_ready)
@@ -404,6 +426,9 @@ class TransitionPredictionLoss(TensorDictModuleBase):
 
     def wait(self) -> None:
         """Block until all queued scoring and training has finished (re-raising its errors)."""
+        if self._process is not None:
+            self._process.barrier()
+            return
         if self._pending is not None:
             self._pending.result()
         self._raise_training_error()
@@ -413,6 +438,38 @@ class TransitionPredictionLoss(TensorDictModuleBase):
             err, self._pending = self._pending.exception(), None
             raise RuntimeError("background training of the transition model failed") from err
 
+    # ------------------------------------------------------------------ checkpoints
+    def training_state(self) -> dict:
+        """A copy of the model and optimizer state after all queued work:
+        ``{"model": ..., "optimizer": ...}``. With a process worker the parent's copy of the
+        model is refreshed too."""
+        if self._process is not None:
+            state = self._process.get_state()
+            self.model.load_state_dict(state["model"])
+            self.optimizer.load_state_dict(state["optimizer"])
+            return state
+        self.wait()
+        # a copy: state_dict()s reference the live tensors, which later steps change
+        return copy.deepcopy({"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict()})
+
+    def load_training_state(self, state: dict) -> None:
+        """Restore what :meth:`training_state` returned (model and optimizer)."""
+        self.wait()
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        if self._process is not None:
+            self._process.set_state(state)
+
     def state_dict(self, *args, **kwargs):
-        self.wait()  # never save a half-applied optimizer step
+        if self._process is not None:
+            self.training_state()  # pull the child's parameters into self.model
+        else:
+            self.wait()  # never save a half-applied optimizer step
         return super().state_dict(*args, **kwargs)
+
+    def close(self) -> None:
+        """Stop a background worker (idempotent); the module is unusable afterwards."""
+        if self._worker is not None:
+            self._worker.shutdown(wait=True)
+        if self._process is not None:
+            self._process.close()
