@@ -14,7 +14,7 @@ trains the transition model. The replay batch is scored while the PPO update run
 (``RegretScore.submit``); with ``background="thread" | "process"`` the transition model's
 backward pass and optimizer step also run behind the next rollout.
 
-    python benchmarks/score_overhead.py [--threads 1] [--repeats 3] [--cycles 4]
+    python benchmarks/score_overhead.py [--threads 1] [--repeats 3] [--cycles 12]
 """
 
 from __future__ import annotations
@@ -118,30 +118,28 @@ def timed(fn) -> float:
     return time.perf_counter() - start
 
 
-def cycles(env, agent, opt, score: RegretScore, num: int, steps: int) -> float:
-    """Seconds per PPO update of the reference cycle: replay rollout, PPO update (scoring
-    may overlap it), children rollout, and an exploration rollout every 4th update."""
+def cycle(env, agent, opt, score: RegretScore, steps: int, explore: bool) -> float:
+    """Seconds of one PPO update of the reference cycle: replay rollout, PPO update (the
+    replay batch is scored meanwhile), children rollout, and optionally an exploration
+    rollout (every 4th update: p = 0.8)."""
     start = time.perf_counter()
-    for k in range(num):
+    batch, _ = rollout(env, agent, steps)
+    gae(batch)
+    pending = score.submit(batch, "replay")
+    ppo_update(agent, opt, batch)
+    pending.result()
+    for kind in ("edit", "new") if explore else ("edit",):
         batch, _ = rollout(env, agent, steps)
         gae(batch)
-        pending = score.submit(batch, "replay")
-        ppo_update(agent, opt, batch)
-        pending.result()
-        for kind in ("edit", "new") if k % 4 == 0 else ("edit",):
-            batch, _ = rollout(env, agent, steps)
-            gae(batch)
-            score(batch, kind)
-    if score.transition is not None:
-        score.transition.wait()
-    return (time.perf_counter() - start) / num
+        score(batch, kind)
+    return time.perf_counter() - start
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--repeats", type=int, default=3, help="rounds (medians are reported)")
-    parser.add_argument("--cycles", type=int, default=4, help="PPO updates per variant and round")
+    parser.add_argument("--repeats", type=int, default=3, help="rounds of the per-part timings")
+    parser.add_argument("--cycles", type=int, default=12, help="timed PPO updates per variant (a multiple of 4)")
     parser.add_argument("--num-envs", type=int, default=16)
     parser.add_argument("--steps", type=int, default=256)
     args = parser.parse_args()
@@ -173,7 +171,7 @@ def main() -> None:
             if r:
                 times.setdefault(k, []).append(v)
 
-    # 2) whole cycles, ACCEL vs TRACED variants, interleaved per round
+    # 2) whole cycles, ACCEL vs TRACED variants, interleaved in blocks
     variants = {
         "ACCEL (PVL)": lambda: RegretScore("pvl", alpha=0.0),
         "TRACED, float32, inline": lambda: RegretScore("pvl", atpl(), alpha=1.0),
@@ -184,28 +182,35 @@ def main() -> None:
     }
     scores = {name: make() for name, make in variants.items()}
     per_cycle: dict[str, list[float]] = {name: [] for name in variants}
-    for r in range(args.repeats + 1):
+    # blocks of 4 updates per variant (steady state: background training overlaps the next
+    # rollout); between blocks a variant's queued work is drained, untimed, so it cannot slow
+    # the next variant; the first round warms up (and starts the worker processes)
+    for r in range(1 + args.cycles // 4):
         for name, score in scores.items():
-            t = cycles(env, agent, opt, score, args.cycles, args.steps)
-            if r:
-                per_cycle[name].append(t)
+            for k in range(4):
+                t = cycle(env, agent, opt, score, args.steps, explore=k == 0)
+                if r:
+                    per_cycle[name].append(t)
+            if score.transition is not None:
+                score.transition.wait()
     for score in scores.values():
         if score.transition is not None:
             score.transition.close()
 
     print(f"machine: {platform.machine()}, {torch.get_num_threads()} thread(s), torch {torch.__version__}; "
-          f"batch [{args.num_envs}, {args.steps}], medians of {args.repeats} rounds")
+          f"batch [{args.num_envs}, {args.steps}]; parts: medians of {args.repeats} rounds")
     print("| part | ms |")
     print("|---|---:|")
     for k, v in times.items():
         print(f"| {k} | {statistics.median(v) * 1e3:.1f} |")
-    base = statistics.median(per_cycle["ACCEL (PVL)"])
+    # means over whole groups of 4 updates (each group has one exploration rollout)
+    base = statistics.mean(per_cycle["ACCEL (PVL)"])
     print(f"\nper PPO update: replay rollout + update + children rollout (+ an exploration rollout every 4th); "
-          f"{args.cycles} updates per round")
+          f"mean of {args.cycles} updates per variant, in blocks of 4 interleaved across variants")
     print("| variant | s per PPO update | vs ACCEL | ATPL share of the cycle |")
     print("|---|---:|---:|---:|")
     for name, v in per_cycle.items():
-        t = statistics.median(v)
+        t = statistics.mean(v)
         print(f"| {name} | {t:.3f} | {t / base:.3f} | {max(t - base, 0) / t:.1%} |")
 
 

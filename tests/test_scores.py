@@ -362,3 +362,20 @@ def test_process_worker_gives_identical_results_and_checkpoints():
 def test_background_mode_is_validated():
     with pytest.raises(ValueError, match="background must be"):
         TransitionPredictionLoss(zero_vector_model(), background="gpu")
+
+
+@pytest.mark.cuda
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_atpl_and_regret_on_cuda_match_cpu():
+    from traced_rl.scoring import ImageTransitionModel
+
+    ro = _maze_rollout()
+    ro["advantage"] = torch.randn(*ro.shape, 1, generator=torch.Generator().manual_seed(0))
+    torch.manual_seed(0)
+    cpu = RegretScore("pvl", TransitionPredictionLoss(ImageTransitionModel()), alpha=1.0)
+    torch.manual_seed(0)
+    gpu = RegretScore("pvl", TransitionPredictionLoss(ImageTransitionModel().cuda()), alpha=1.0)
+    for _ in range(2):
+        a, b = cpu(ro), gpu(ro.to("cuda"))
+        assert torch.allclose(a["score"], b["score"].cpu(), atol=1e-4)
+        assert torch.equal(a["level_id"], b["level_id"].cpu())
