@@ -1,0 +1,366 @@
+"""`LevelBuffer`: the curriculum's level store, a TorchRL replay buffer with Task Priority.
+
+A small vocabulary (as JaxUED's level sampler), every tensor shape given:
+
+* ``sample_replay_decision() -> bool``: replay now, or make new levels?
+* ``sample_replay_levels(n) -> (indices int64[n], levels[n])``: draws by Task Priority;
+* ``insert_batch(levels[B], scores float[B], extras) -> indices int64[B]`` (−1 = rejected);
+* ``update_batch(indices int64[B], scores float[B], extras)``: new scores of replayed levels;
+* ``replace_batch(indices, levels, scores, extras)``: children take their parents' slots;
+* ``end_replay_cycle() -> dict``: Co-Learnability once per replay cycle;
+* ``level_weights() -> float[N]``, ``stats() -> dict``, ``level_ids(indices)``,
+  ``slots_of(level_ids)``.
+
+Levels are any tensorclass / tensordict batch (``MazeLevel`` here, BipedalWalker
+parameters later), kept in a ``LazyTensorStorage`` inside a ``TensorDictReplayBuffer``
+whose sampler is :class:`TaskPrioritySampler`, so ``dumps`` / ``loads`` checkpoint the whole
+buffer. Each inserted level gets a fresh int64 id: give it to the env
+(``env.reset(levels=..., level_ids=...)``) and scores come back attributed to it, even
+if its slot has been reused meanwhile.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+from traced_rl.curriculum.colearn import make_colearnability
+from traced_rl.curriculum.config import CurriculumConfig
+from traced_rl.curriculum.sampler import TaskPrioritySampler
+
+__all__ = ["LevelBuffer"]
+
+
+def _default_metrics(levels) -> dict[str, torch.Tensor]:
+    metrics = getattr(levels, "metrics", None)
+    return metrics() if callable(metrics) else {}
+
+
+class LevelBuffer:
+    """Level buffer with rank-based Task Priority, staleness, Co-Learnability and ACCEL's
+    insertion rules.
+
+    Args:
+        config: a :class:`CurriculumConfig`, or its fields as keyword arguments
+            (``LevelBuffer(capacity=4000, preset="reference")``).
+        seed: seed of the buffer's generator (replay decisions and draws).
+        level_metrics: ``levels -> {name: float[B]}`` computed once at insertion and kept
+            per slot for :meth:`stats`; defaults to ``levels.metrics()`` when the levels
+            have one (``MazeLevel``: ``num_blocks``, ``shortest_path_length``, ``solvable``).
+    """
+
+    def __init__(self, config: CurriculumConfig | None = None, *, seed: int | None = None,
+                 level_metrics: Callable[[Any], dict[str, torch.Tensor]] | None = _default_metrics, **kwargs):
+        if config is None:
+            config = CurriculumConfig.from_dict(kwargs)
+        elif kwargs:
+            raise ValueError("pass either a CurriculumConfig or keyword arguments, not both")
+        self.config = config
+        self.rng = torch.Generator()
+        if seed is None:
+            self.rng.seed()
+        else:
+            self.rng.manual_seed(int(seed))
+        self.sampler = TaskPrioritySampler(config.capacity, config.temperature, config.staleness_coef,
+                                           config.beta, config.rank_over, generator=self.rng)
+        self._rb = TensorDictReplayBuffer(storage=LazyTensorStorage(config.capacity), sampler=self.sampler,
+                                          batch_size=1)
+        self.sampler._rng = self.rng  # the replay buffer may have set its own
+        self.colearn = make_colearnability(config.colearnability, config.capacity)
+        self.level_metrics = level_metrics
+        self._ids = torch.full((config.capacity,), -1, dtype=torch.int64)
+        self._hash = torch.zeros(config.capacity, dtype=torch.int64)
+        self._next_id = 0
+        self.counters = {"inserted": 0, "rejected": 0, "duplicates": 0, "evicted": 0, "replaced": 0,
+                         "updated": 0, "replay_decisions": 0, "replays": 0}
+
+    # ------------------------------------------------------------------ basics
+    def __len__(self) -> int:
+        return len(self.sampler)
+
+    @property
+    def capacity(self) -> int:
+        return self.config.capacity
+
+    @property
+    def fill(self) -> float:
+        return len(self) / self.capacity
+
+    def level_ids(self, indices: torch.Tensor) -> torch.Tensor:
+        """Ids of the levels in slots ``indices`` (``int64[B]``)."""
+        return self._ids[torch.as_tensor(indices, dtype=torch.int64)]
+
+    def slots_of(self, level_ids: torch.Tensor) -> torch.Tensor:
+        """Slot of each level id, −1 if it is not (or no longer) in the buffer, ``int64[B]``."""
+        level_ids = torch.as_tensor(level_ids, dtype=torch.int64).reshape(-1)
+        match = (self._ids.unsqueeze(0) == level_ids.unsqueeze(1)) & self.sampler.valid.unsqueeze(0)
+        found = match.any(1)
+        return torch.where(found, match.float().argmax(1), -1)
+
+    def levels(self, indices: torch.Tensor):
+        """The levels in slots ``indices``."""
+        indices = torch.as_tensor(indices, dtype=torch.int64).reshape(-1)
+        if indices.numel() and not bool(self.sampler.valid[indices].all()):
+            bad = indices[~self.sampler.valid[indices]].tolist()
+            raise IndexError(f"slots {bad} of the level buffer are empty")
+        return self._rb[indices]
+
+    def level_weights(self) -> torch.Tensor:
+        """Replay probability of every slot, ``float[N]`` (0 for empty slots)."""
+        return self.sampler.weights()
+
+    # ------------------------------------------------------------------ replay
+    def sample_replay_decision(self) -> bool:
+        """Whether this cycle replays (else: new levels). ``fixed``: with ``replay_prob`` once
+        the fill reaches ``min_fill``; ``proportionate``: with ``min(fill, replay_prob)`` once
+        the fill reaches ``min_fill`` (spec §1.7)."""
+        cfg = self.config
+        self.counters["replay_decisions"] += 1
+        if len(self) == 0 or self.fill < cfg.min_fill:
+            return False
+        p = cfg.replay_prob if cfg.replay_schedule == "fixed" else min(self.fill, cfg.replay_prob)
+        replay = bool(torch.rand((), generator=self.rng) < p)
+        self.counters["replays"] += int(replay)
+        return replay
+
+    def sample_replay_levels(self, n: int) -> tuple[torch.Tensor, Any]:
+        """Draw ``n`` slots by Task Priority (with replacement, staleness updated per draw).
+
+        Returns:
+            ``(indices int64[n], levels[n])``; ``level_ids(indices)`` gives their ids.
+        """
+        if n <= 0:
+            raise ValueError(f"n must be positive, got {n}")
+        indices, _ = self.sampler.sample(None, n)
+        return indices, self._rb[indices]
+
+    # ------------------------------------------------------------------ writes
+    def _level_hash(self, levels: TensorDictBase) -> torch.Tensor:
+        """An int64 fingerprint per level (collisions are re-checked exactly)."""
+        td = levels.to_tensordict() if hasattr(levels, "to_tensordict") else levels
+        flat = torch.cat([v.reshape(v.shape[0], -1).to(torch.int64) if not v.is_floating_point()
+                          else v.reshape(v.shape[0], -1).double().view(torch.int64)
+                          for _, v in sorted(td.items(True, True), key=lambda kv: str(kv[0]))], 1)
+        weights = torch.randint(-(2**62), 2**62, (flat.shape[1],), generator=torch.Generator().manual_seed(0))
+        return (flat * weights).sum(1)
+
+    def _find_duplicate(self, level, h: torch.Tensor) -> int:
+        candidates = ((self._hash == h) & self.sampler.valid).nonzero().squeeze(-1)
+        for slot in candidates.tolist():
+            if bool((self._rb[slot].to_tensordict() == level.to_tensordict()).all()):
+                return slot
+        return -1
+
+    def _write(self, slot: int, level, score: float, level_id: int, h: torch.Tensor,
+               extras: dict[str, torch.Tensor], b: int, metrics: dict[str, torch.Tensor], kind: str) -> None:
+        s = self.sampler
+        old = s.difficulty[slot].clone()
+        storage = self._rb.storage
+        # slots fill as a prefix and are never freed, so a new slot is always len(storage);
+        # only then may the storage length grow (an overwrite must not inflate it)
+        storage.set(slot, level, set_cursor=slot == len(storage))
+        s.valid[slot] = True
+        s.difficulty[slot] = score
+        s.co_learnability[slot] = 0.0
+        s.staleness[slot] = 0.0
+        for name, values in {**extras, **metrics}.items():
+            s.extra(name, values.dtype)[slot] = values[b]
+        self._ids[slot] = level_id
+        self._hash[slot] = h
+        self.colearn.on_score(s, torch.tensor([slot]), old.view(1), torch.tensor([score]),
+                              torch.tensor([level_id]), kind)
+
+    def _victim(self) -> int:
+        """The slot a newcomer would take in a full buffer."""
+        if self.config.eviction == "paper":  # lowest priority = lowest S
+            s = torch.where(self.sampler.valid, self.sampler.priority_scores(), float("inf"))
+            return int(s.argmin())
+        w = torch.where(self.sampler.valid, self.sampler.weights(), float("inf"))
+        return int(w.argmin())  # lowest replay probability
+
+    def insert_batch(self, levels, scores: torch.Tensor, extras: dict[str, torch.Tensor] | None = None,
+                     kind: str = "new") -> torch.Tensor:
+        """Offer new levels to the buffer, one after another.
+
+        Each goes to an empty slot while there is one; in a full buffer, ``eviction="paper"``
+        evicts the lowest-priority slot and inserts, ``"reference"`` takes the
+        lowest-probability slot only if the newcomer's score is >= that slot's difficulty
+        (else the newcomer is rejected). With ``dedup``, a level identical to a buffered one
+        updates it instead (and counts as a draw of it for staleness).
+
+        Args:
+            levels: ``[B]`` levels; scores: ``float[B]``; extras: ``name -> [B]`` per-slot values.
+            kind: ``"new"`` or ``"edit"`` (for Co-Learnability bookkeeping).
+
+        Returns:
+            ``int64[B]`` slot of each level, −1 where rejected.
+        """
+        scores, extras, n = self._check_batch(levels, scores, extras)
+        hashes = self._level_hash(levels)
+        metrics = self.level_metrics(levels) if self.level_metrics is not None else {}
+        out = torch.full((n,), -1, dtype=torch.int64)
+        s = self.sampler
+        for b in range(n):
+            level, score = levels[b], float(scores[b])
+            if self.config.dedup:
+                dup = self._find_duplicate(level, hashes[b])
+                if dup >= 0:
+                    s.staleness += 1
+                    s.staleness[dup] = 0
+                    self._update_slot(dup, score, extras, b, kind)
+                    self.counters["duplicates"] += 1
+                    out[b] = dup
+                    continue
+            empty = (~s.valid).nonzero()
+            if empty.numel():
+                slot = int(empty[0])
+            else:
+                slot = self._victim()
+                if self.config.eviction == "reference" and score < float(s.difficulty[slot]):
+                    self.counters["rejected"] += 1
+                    continue
+                self.counters["evicted"] += 1
+            self._write(slot, level, score, self._next_id, hashes[b], extras, b, metrics, kind)
+            self._next_id += 1
+            self.counters["inserted"] += 1
+            out[b] = slot
+        return out
+
+    def replace_batch(self, indices: torch.Tensor, levels, scores: torch.Tensor,
+                      extras: dict[str, torch.Tensor] | None = None) -> torch.Tensor:
+        """Children replace their parents (paper Alg. 1): level ``b`` goes into slot
+        ``indices[b]`` with a fresh id. Returns the slots (``int64[B]``)."""
+        scores, extras, n = self._check_batch(levels, scores, extras)
+        indices = torch.as_tensor(indices, dtype=torch.int64).reshape(-1)
+        if indices.numel() != n:
+            raise ValueError(f"{indices.numel()} parent slots for {n} children")
+        if indices.unique().numel() != n:
+            raise ValueError(f"parent slots must be distinct, got {indices.tolist()}")
+        self._check_slots(indices)
+        hashes = self._level_hash(levels)
+        metrics = self.level_metrics(levels) if self.level_metrics is not None else {}
+        for b in range(n):
+            self._write(int(indices[b]), levels[b], float(scores[b]), self._next_id, hashes[b], extras, b,
+                        metrics, "edit")
+            self._next_id += 1
+        self.counters["replaced"] += n
+        return indices
+
+    def update_batch(self, indices: torch.Tensor, scores: torch.Tensor,
+                     extras: dict[str, torch.Tensor] | None = None) -> None:
+        """New scores for replayed levels in slots ``indices`` (``int64[B]``, ``float[B]``)."""
+        indices = torch.as_tensor(indices, dtype=torch.int64).reshape(-1)
+        scores, extras, n = self._check_batch(None, scores, extras, n=indices.numel())
+        self._check_slots(indices)
+        for b in range(n):
+            self._update_slot(int(indices[b]), float(scores[b]), extras, b, "replay")
+
+    def _update_slot(self, slot: int, score: float, extras: dict[str, torch.Tensor], b: int, kind: str) -> None:
+        s = self.sampler
+        old = s.difficulty[slot].clone()
+        s.difficulty[slot] = score
+        if self.colearn.reset_on_rescore:
+            s.co_learnability[slot] = 0.0
+        for name, values in extras.items():
+            current = s.extra(name, values.dtype, float("-inf") if name == "max_return" else 0.0)
+            # a running max stays a max (MaxMC's best return); other extras are overwritten
+            current[slot] = torch.maximum(current[slot], values[b]) if name == "max_return" else values[b]
+        self.counters["updated"] += 1
+        self.colearn.on_score(s, torch.tensor([slot]), old.view(1), torch.tensor([score]),
+                              self._ids[slot].view(1), kind)
+
+    def end_replay_cycle(self) -> dict[str, float]:
+        """Co-Learnability for the replay cycle that just ended (call after ``update_batch``).
+
+        Returns its statistics (``cl``, ``diff_mean``/``max``/``min``/``std``, counts)."""
+        return self.colearn.end_cycle(self.sampler, self.slots_of)
+
+    # ------------------------------------------------------------------ checks
+    def _check_batch(self, levels, scores, extras, n: int | None = None):
+        if levels is not None:
+            if getattr(levels, "batch_dims", 1) != 1:
+                raise ValueError(f"levels must be a 1-D batch, got batch shape {tuple(levels.batch_size)}")
+            n = levels.shape[0]
+        scores = torch.as_tensor(scores, dtype=torch.float32).reshape(-1).cpu()
+        if scores.numel() != n:
+            raise ValueError(f"{scores.numel()} scores for {n} levels")
+        if not bool(torch.isfinite(scores).all()):
+            raise ValueError(f"scores must be finite, got {scores.tolist()}")
+        extras = {k: torch.as_tensor(v).reshape(-1).cpu() for k, v in (extras or {}).items()}
+        for k, v in extras.items():
+            if v.numel() != n:
+                raise ValueError(f"extra {k!r} has {v.numel()} values for {n} levels")
+        return scores, extras, n
+
+    def _check_slots(self, indices: torch.Tensor) -> None:
+        if indices.numel() and (int(indices.min()) < 0 or int(indices.max()) >= self.capacity):
+            raise IndexError(f"slot indices must be in [0, {self.capacity}), got {indices.tolist()}")
+        if indices.numel() and not bool(self.sampler.valid[indices].all()):
+            raise IndexError(f"slots {indices[~self.sampler.valid[indices]].tolist()} of the level buffer are empty")
+
+    # ------------------------------------------------------------------ stats
+    def stats(self) -> dict[str, float]:
+        """Buffer statistics; level metrics are weighted by replay probability (the
+        emergent-complexity curves)."""
+        s = self.sampler
+        v = s.valid
+        out: dict[str, float] = {"size": float(v.sum()), "fill": self.fill}
+        if not bool(v.any()):
+            return out
+        p = s.weights()
+        out.update(
+            difficulty_mean=float(s.difficulty[v].mean()), difficulty_max=float(s.difficulty[v].max()),
+            staleness_mean=float(s.staleness[v].mean()), co_learnability_mean=float(s.co_learnability[v].mean()),
+            priority_max=float(s.priority_scores()[v].max()),
+        )
+        for name, values in s.extras.items():
+            out[f"weighted_{name}"] = float((p * values.float().nan_to_num(0.0, 0.0, 0.0)).sum())
+        return out
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        return {"config": self.config.to_dict(), "storage": self._rb.storage.state_dict(),
+                "sampler": self.sampler.state_dict(), "colearn": self.colearn.state_dict(),
+                "ids": self._ids.clone(), "hash": self._hash.clone(), "next_id": self._next_id,
+                "rng": self.rng.get_state(), "counters": dict(self.counters)}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        mismatched = sorted(k for k, v in state["config"].items() if self.config.to_dict()[k] != v)
+        if mismatched:
+            raise ValueError(f"level buffer state is from another config; mismatched keys: {mismatched}")
+        self._rb.storage.load_state_dict(state["storage"])
+        self.sampler.load_state_dict(state["sampler"])
+        self.colearn.load_state_dict(state["colearn"])
+        self._ids, self._hash = state["ids"].clone(), state["hash"].clone()
+        self._next_id = int(state["next_id"])
+        self.rng.set_state(state["rng"])
+        self.counters = dict(state["counters"])
+
+    def dumps(self, path) -> None:
+        """Write the whole buffer (levels, sampler, Co-Learnability, ids, rng) under ``path``."""
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        self._rb.dumps(path / "replay_buffer")
+        extra = {k: v for k, v in self.state_dict().items() if k not in ("storage", "sampler")}
+        torch.save(extra, path / "level_buffer.pt")
+        (path / "config.json").write_text(json.dumps(self.config.to_dict(), indent=1))
+
+    def loads(self, path) -> None:
+        path = Path(path)
+        saved = json.loads((path / "config.json").read_text())
+        mismatched = sorted(k for k, v in saved.items() if self.config.to_dict()[k] != v)
+        if mismatched:
+            raise ValueError(f"level buffer at {path} is from another config; mismatched keys: {mismatched}")
+        self._rb.loads(path / "replay_buffer")
+        extra = torch.load(path / "level_buffer.pt", weights_only=False)
+        self.colearn.load_state_dict(extra["colearn"])
+        self._ids, self._hash = extra["ids"].clone(), extra["hash"].clone()
+        self._next_id = int(extra["next_id"])
+        self.rng.set_state(extra["rng"])
+        self.counters = dict(extra["counters"])
