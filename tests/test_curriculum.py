@@ -136,8 +136,9 @@ def test_overwrites_do_not_corrupt_len_and_ids_are_fresh():
     buf = LevelBuffer(capacity=3, seed=0)
     slots = buf.insert_batch(levels(10), torch.arange(10, dtype=torch.float32))
     assert len(buf) == 3 and len(buf._rb.storage) == 3
-    # paper eviction: each newcomer takes the lowest-scored slot (0, 1, 2, 0, 1, 2, 0)
-    assert slots.tolist() == [0, 1, 2, 0, 1, 2, 0, 1, 2, 0]
+    # paper eviction: each newcomer takes the lowest-scored slot (0, 1, 2, 0, 1, 2, 0, 1, 2, 0),
+    # so only the last three survive the batch
+    assert slots.tolist() == [-1] * 7 + [1, 2, 0]
     assert buf.level_ids(torch.arange(3)).tolist() == [9, 7, 8]
     assert buf.slots_of(torch.tensor([0, 9])).tolist()[0] == -1  # the first level was evicted
 
@@ -344,3 +345,23 @@ def test_sampler_is_a_torchrl_sampler_with_the_full_contract(tmp_path):
     assert torch.equal(t.weights(), s.weights())
     t._empty()
     assert len(t) == 0
+
+
+def test_a_newcomer_evicted_by_a_later_one_in_the_same_batch_is_reported_rejected():
+    buf = buffer([2.0, 1.0, 3.0], eviction="paper")
+    out = buf.insert_batch(levels(2, 3), torch.tensor([0.5, 0.7]))
+    assert out.tolist() == [-1, 1]  # 0.5 went into slot 1, then 0.7 replaced it
+    assert (buf.levels(torch.tensor([1])).to_tensordict() == levels(2, 3)[1:2].to_tensordict()).all()
+
+
+def test_incremental_rank_cache_matches_a_fresh_sort():
+    buf = buffer(torch.rand(50, generator=torch.Generator().manual_seed(0)).tolist(), eviction="reference",
+                 staleness_coef=0.3, temperature=0.5, rank_over="all")
+    g = torch.Generator().manual_seed(1)
+    for _ in range(20):
+        buf.insert_batch(levels(3, 5), torch.rand(3, generator=g) * 2)
+        cached = buf.sampler.ranks().clone()
+        buf.sampler._sorted = None
+        assert torch.equal(cached, buf.sampler.ranks())
+        assert buf.sampler.lowest_weight_slot() == int(torch.where(
+            buf.sampler.valid, buf.level_weights(), float("inf")).argmin())

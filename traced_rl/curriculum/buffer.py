@@ -21,11 +21,13 @@ if its slot has been reused meanwhile.
 
 from __future__ import annotations
 
+import heapq
 import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
@@ -76,6 +78,7 @@ class LevelBuffer:
         self.level_metrics = level_metrics
         self._ids = torch.full((config.capacity,), -1, dtype=torch.int64)
         self._hash = torch.zeros(config.capacity, dtype=torch.int64)
+        self._hash_weights: torch.Tensor | None = None
         self._next_id = 0
         self.counters = {"inserted": 0, "rejected": 0, "duplicates": 0, "evicted": 0, "replaced": 0,
                          "updated": 0, "replay_decisions": 0, "replays": 0}
@@ -99,9 +102,9 @@ class LevelBuffer:
     def slots_of(self, level_ids: torch.Tensor) -> torch.Tensor:
         """Slot of each level id, −1 if it is not (or no longer) in the buffer, ``int64[B]``."""
         level_ids = torch.as_tensor(level_ids, dtype=torch.int64).reshape(-1)
-        match = (self._ids.unsqueeze(0) == level_ids.unsqueeze(1)) & self.sampler.valid.unsqueeze(0)
-        found = match.any(1)
-        return torch.where(found, match.float().argmax(1), -1)
+        valid = self.sampler.valid
+        match = (self._ids.unsqueeze(0) == level_ids.unsqueeze(1)) & valid.unsqueeze(0)
+        return torch.where(match.any(1), match.to(torch.uint8).argmax(1), -1)
 
     def levels(self, indices: torch.Tensor):
         """The levels in slots ``indices``."""
@@ -147,42 +150,62 @@ class LevelBuffer:
         flat = torch.cat([v.reshape(v.shape[0], -1).to(torch.int64) if not v.is_floating_point()
                           else v.reshape(v.shape[0], -1).double().view(torch.int64)
                           for _, v in sorted(td.items(True, True), key=lambda kv: str(kv[0]))], 1)
-        weights = torch.randint(-(2**62), 2**62, (flat.shape[1],), generator=torch.Generator().manual_seed(0))
-        return (flat * weights).sum(1)
+        width = flat.shape[1]
+        if self._hash_weights is None or self._hash_weights.numel() != width:
+            self._hash_weights = torch.randint(-(2**62), 2**62, (width,), generator=torch.Generator().manual_seed(0))
+        return (flat * self._hash_weights).sum(1)
 
-    def _find_duplicate(self, level, h: torch.Tensor) -> int:
-        candidates = ((self._hash == h) & self.sampler.valid).nonzero().squeeze(-1)
-        for slot in candidates.tolist():
-            if bool((self._rb[slot].to_tensordict() == level.to_tensordict()).all()):
+    def _find_duplicate(self, levels, b: int, h: torch.Tensor) -> int:
+        candidates = np.flatnonzero((self._hash.numpy() == int(h)) & self.sampler.valid.numpy())
+        for slot in candidates.tolist():  # a hash match is confirmed exactly
+            if bool((self._rb[slot].to_tensordict() == levels[b].to_tensordict()).all()):
                 return slot
         return -1
 
-    def _write(self, slot: int, level, score: float, level_id: int, h: torch.Tensor,
-               extras: dict[str, torch.Tensor], b: int, metrics: dict[str, torch.Tensor], kind: str) -> None:
-        s = self.sampler
-        old = s.difficulty[slot].clone()
-        storage = self._rb.storage
-        # slots fill as a prefix and are never freed, so a new slot is always len(storage);
-        # only then may the storage length grow (an overwrite must not inflate it)
-        storage.set(slot, level, set_cursor=slot == len(storage))
-        s.valid[slot] = True
-        s.difficulty[slot] = score
-        s.co_learnability[slot] = 0.0
-        s.staleness[slot] = 0.0
-        for name, values in {**extras, **metrics}.items():
-            s.extra(name, values.dtype)[slot] = values[b]
-        self._ids[slot] = level_id
-        self._hash[slot] = h
-        self.colearn.on_score(s, torch.tensor([slot]), old.view(1), torch.tensor([score]),
-                              torch.tensor([level_id]), kind)
-
     def _victim(self) -> int:
         """The slot a newcomer would take in a full buffer."""
-        if self.config.eviction == "paper":  # lowest priority = lowest S
-            s = torch.where(self.sampler.valid, self.sampler.priority_scores(), float("inf"))
-            return int(s.argmin())
-        w = torch.where(self.sampler.valid, self.sampler.weights(), float("inf"))
-        return int(w.argmin())  # lowest replay probability
+        valid = self.sampler.valid
+        if self.config.eviction == "paper":  # lowest priority = lowest S (ties: lowest slot)
+            return int(torch.where(valid, self.sampler.priority_scores(), float("inf")).argmin())
+        return self.sampler.lowest_weight_slot()  # lowest P
+
+    def _eviction_heap(self, remaining: int) -> list[tuple[float, int]]:
+        """``(S, slot)`` of the ``remaining + 1`` lowest-priority slots, as a heap.
+
+        At most ``remaining`` evictions follow in this batch, so the true minimum is always
+        in this heap (which also receives the newcomers): some original candidate is still
+        in it and every other original slot scores at least as high. Ties go to the lower
+        slot, as ``argmin`` does."""
+        scores = torch.where(self.sampler.valid, self.sampler.priority_scores(), float("inf"))
+        k = min(remaining + 1, self.capacity)
+        values, slots = torch.topk(scores, k, largest=False, sorted=False)
+        heap = list(zip(values.tolist(), slots.tolist(), strict=True))
+        heapq.heapify(heap)
+        return heap
+
+    def _store(self, slots: list[int], levels, rows: list[int], extras: dict[str, torch.Tensor],
+               metrics: dict[str, torch.Tensor], hashes: torch.Tensor) -> None:
+        """Write levels ``rows`` into ``slots`` (the last write to a slot wins)."""
+        last = dict(zip(slots, rows, strict=True))
+        if not last:
+            return
+        slot_t = torch.tensor(list(last), dtype=torch.int64)
+        row_t = torch.tensor(list(last.values()), dtype=torch.int64)
+        storage = self._rb.storage
+        # slots fill as a prefix and are never freed: new slots extend the storage length,
+        # overwrites must not (the default cursor update would inflate it)
+        grow = slot_t >= len(storage)
+        if bool(grow.any()):
+            order = torch.argsort(slot_t[grow])
+            storage.set(slot_t[grow][order], levels[row_t[grow][order]], set_cursor=True)
+        if bool((~grow).any()):
+            rows_kept = row_t[~grow]
+            same = rows_kept.numel() == levels.shape[0] and bool((rows_kept == torch.arange(rows_kept.numel())).all())
+            storage.set(slot_t[~grow], levels if same else levels[rows_kept], set_cursor=False)
+        for name, values in {**extras, **metrics}.items():
+            fill = float("-inf") if name == "max_return" else 0.0
+            self.sampler.extra(name, values.dtype, fill)[slot_t] = values[row_t]
+        self._hash[slot_t] = hashes[row_t]
 
     def insert_batch(self, levels, scores: torch.Tensor, extras: dict[str, torch.Tensor] | None = None,
                      kind: str = "new") -> torch.Tensor:
@@ -206,30 +229,59 @@ class LevelBuffer:
         metrics = self.level_metrics(levels) if self.level_metrics is not None else {}
         out = torch.full((n,), -1, dtype=torch.int64)
         s = self.sampler
+        written, rows = [], []
+        occupant: dict[int, int] = {}  # slot -> the newcomer of this batch now in it
+        size = len(self)
+        heap: list | None = None  # paper eviction: (S, slot) of the evictable slots
+        score_list = scores.tolist()
         for b in range(n):
-            level, score = levels[b], float(scores[b])
+            score = score_list[b]
             if self.config.dedup:
-                dup = self._find_duplicate(level, hashes[b])
+                dup = self._find_duplicate(levels, b, hashes[b])
                 if dup >= 0:
                     s.staleness += 1
                     s.staleness[dup] = 0
-                    self._update_slot(dup, score, extras, b, kind)
+                    self._update_slots(torch.tensor([dup]), scores[b:b + 1],
+                                       {k: v[b:b + 1] for k, v in extras.items()}, kind)
                     self.counters["duplicates"] += 1
                     out[b] = dup
                     continue
-            empty = (~s.valid).nonzero()
-            if empty.numel():
-                slot = int(empty[0])
+            if size < self.capacity:
+                slot = size  # slots fill as a prefix
+                size += 1
+                s.valid[slot] = True
+                s.difficulty[slot] = score
+                s.co_learnability[slot] = 0.0
+            elif self.config.eviction == "paper":  # the lowest-priority slot, always replaced
+                if heap is None:
+                    heap = self._eviction_heap(n - b)
+                slot = heapq.heappop(heap)[1]
+                heapq.heappush(heap, (float(np.float32(score)), slot))
+                s.difficulty[slot] = score
+                s.co_learnability[slot] = 0.0
             else:
                 slot = self._victim()
-                if self.config.eviction == "reference" and score < float(s.difficulty[slot]):
+                if score < s.difficulty[slot].item():
                     self.counters["rejected"] += 1
                     continue
+                s.set_slot(slot, score, 0.0)  # keeps the rank cache: the next victim needs it
+            if slot in occupant:  # a newcomer of this very batch is evicted again
+                out[occupant[slot]] = -1
+            if slot < len(self._rb.storage) or slot in occupant:
                 self.counters["evicted"] += 1
-            self._write(slot, level, score, self._next_id, hashes[b], extras, b, metrics, kind)
+            occupant[slot] = b
+            s.staleness[slot] = 0.0
+            self._ids[slot] = self._next_id
             self._next_id += 1
-            self.counters["inserted"] += 1
+            written.append(slot)
+            rows.append(b)
             out[b] = slot
+        self._store(written, levels, rows, extras, metrics, hashes)
+        self.counters["inserted"] += len(written)
+        kept = (out >= 0).nonzero().squeeze(-1)
+        if kept.numel():
+            slots = out[kept]
+            self.colearn.on_score(s, slots, torch.zeros(kept.numel()), scores[kept], self._ids[slots], kind)
         return out
 
     def replace_batch(self, indices: torch.Tensor, levels, scores: torch.Tensor,
@@ -245,35 +297,46 @@ class LevelBuffer:
         self._check_slots(indices)
         hashes = self._level_hash(levels)
         metrics = self.level_metrics(levels) if self.level_metrics is not None else {}
-        for b in range(n):
-            self._write(int(indices[b]), levels[b], float(scores[b]), self._next_id, hashes[b], extras, b,
-                        metrics, "edit")
-            self._next_id += 1
+        s = self.sampler
+        old = s.difficulty[indices].clone()
+        s.difficulty[indices] = scores
+        s.co_learnability[indices] = 0.0
+        s.staleness[indices] = 0.0
+        self._ids[indices] = torch.arange(self._next_id, self._next_id + n)
+        self._next_id += n
+        self._store(indices.tolist(), levels, list(range(n)), extras, metrics, hashes)
         self.counters["replaced"] += n
+        self.colearn.on_score(s, indices, old, scores, self._ids[indices], "edit")
         return indices
 
     def update_batch(self, indices: torch.Tensor, scores: torch.Tensor,
                      extras: dict[str, torch.Tensor] | None = None) -> None:
-        """New scores for replayed levels in slots ``indices`` (``int64[B]``, ``float[B]``)."""
+        """New scores for replayed levels in slots ``indices`` (``int64[B]``, ``float[B]``).
+
+        A slot listed twice keeps its last score."""
         indices = torch.as_tensor(indices, dtype=torch.int64).reshape(-1)
         scores, extras, n = self._check_batch(None, scores, extras, n=indices.numel())
         self._check_slots(indices)
-        for b in range(n):
-            self._update_slot(int(indices[b]), float(scores[b]), extras, b, "replay")
+        self._update_slots(indices, scores, extras, "replay")
 
-    def _update_slot(self, slot: int, score: float, extras: dict[str, torch.Tensor], b: int, kind: str) -> None:
+    def _update_slots(self, indices: torch.Tensor, scores: torch.Tensor, extras: dict[str, torch.Tensor],
+                      kind: str) -> None:
+        last = dict(zip(indices.tolist(), range(indices.numel()), strict=True))  # last entry per slot
+        slots = torch.tensor(list(last), dtype=torch.int64)
+        rows = torch.tensor(list(last.values()), dtype=torch.int64)
         s = self.sampler
-        old = s.difficulty[slot].clone()
-        s.difficulty[slot] = score
+        old = s.difficulty[slots].clone()
+        s.difficulty[slots] = scores[rows]
         if self.colearn.reset_on_rescore:
-            s.co_learnability[slot] = 0.0
+            s.co_learnability[slots] = 0.0
         for name, values in extras.items():
-            current = s.extra(name, values.dtype, float("-inf") if name == "max_return" else 0.0)
-            # a running max stays a max (MaxMC's best return); other extras are overwritten
-            current[slot] = torch.maximum(current[slot], values[b]) if name == "max_return" else values[b]
-        self.counters["updated"] += 1
-        self.colearn.on_score(s, torch.tensor([slot]), old.view(1), torch.tensor([score]),
-                              self._ids[slot].view(1), kind)
+            if name == "max_return":  # a running max stays a max (MaxMC's best return)
+                current = s.extra(name, values.dtype, float("-inf"))
+                current[slots] = torch.maximum(current[slots], values[rows])
+            else:
+                s.extra(name, values.dtype)[slots] = values[rows]
+        self.counters["updated"] += slots.numel()
+        self.colearn.on_score(s, slots, old, scores[rows], self._ids[slots], kind)
 
     def end_replay_cycle(self) -> dict[str, float]:
         """Co-Learnability for the replay cycle that just ended (call after ``update_batch``).
@@ -313,14 +376,18 @@ class LevelBuffer:
         out: dict[str, float] = {"size": float(v.sum()), "fill": self.fill}
         if not bool(v.any()):
             return out
-        p = s.weights()
+        p = s.weights().numpy()
+        vn = v.numpy()
+        diff = s.difficulty.numpy()[vn]
         out.update(
-            difficulty_mean=float(s.difficulty[v].mean()), difficulty_max=float(s.difficulty[v].max()),
-            staleness_mean=float(s.staleness[v].mean()), co_learnability_mean=float(s.co_learnability[v].mean()),
-            priority_max=float(s.priority_scores()[v].max()),
+            difficulty_mean=float(diff.mean()), difficulty_max=float(diff.max()),
+            staleness_mean=float(s.staleness.numpy()[vn].mean()),
+            co_learnability_mean=float(s.co_learnability.numpy()[vn].mean()),
+            priority_max=float(s.priority_scores().numpy()[vn].max()),
         )
         for name, values in s.extras.items():
-            out[f"weighted_{name}"] = float((p * values.float().nan_to_num(0.0, 0.0, 0.0)).sum())
+            vals = np.nan_to_num(values.numpy().astype(np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+            out[f"weighted_{name}"] = float(p @ vals)
         return out
 
     # ------------------------------------------------------------------ checkpoints

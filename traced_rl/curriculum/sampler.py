@@ -19,14 +19,22 @@ by one and the drawn slot's resets to 0 (spec §1.5), so the staleness part chan
 between draws while the rank part does not.
 
 All state is plain tensors (no sum-tree: rank priorities cannot live in one, and
-TorchRL's compiled sum-tree does not load against torch 2.13).
+TorchRL's compiled sum-tree does not load against torch 2.13). Ranking needs a sort of
+``N`` scores; a stable float sort of 4000 values takes ~200 us on one core, so scores are
+mapped to distinct int64 keys (order-preserving float bits, slot index in the low bits)
+and quicksorted (~35 us); the sorted keys are cached and, when one slot changes (an
+eviction), updated in place instead of re-sorted. A draw samples the mixture directly
+(pick the rank or the staleness part, then invert its CDF), ~10x cheaper than
+``torch.multinomial`` on 4000 weights.
 """
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torchrl.data.replay_buffers.samplers import Sampler
 
@@ -58,6 +66,10 @@ class TaskPrioritySampler(Sampler):
         self.capacity, self.temperature, self.staleness_coef = capacity, float(temperature), float(staleness_coef)
         self.beta, self.rank_over = float(beta), rank_over
         self._rng = generator
+        # h before normalisation, by rank: _base[r - 1] = r^(-1/T)
+        self._base = torch.arange(1, capacity + 1, dtype=torch.float64).pow(-1.0 / self.temperature).float()
+        self._base_total = float(self._base.double().sum())
+        self._base_cdf = np.cumsum(self._base.numpy(), dtype=np.float64)  # rank order
         self._empty()
 
     # ------------------------------------------------------------------ state
@@ -68,6 +80,8 @@ class TaskPrioritySampler(Sampler):
         self.co_learnability = torch.zeros(n)
         self.staleness = torch.zeros(n)
         self.extras: dict[str, torch.Tensor] = {}
+        self._sorted: np.ndarray | None = None  # sorted rank keys, see _rank_keys
+        self._sorted_for: tuple | None = None  # the state they were computed from
 
     def extra(self, name: str, dtype: torch.dtype = torch.float32, fill: float = 0.0) -> torch.Tensor:
         """The per-slot extra ``name`` (created on first use, filled with ``fill``)."""
@@ -83,16 +97,84 @@ class TaskPrioritySampler(Sampler):
         """``S = difficulty + β·CL`` per slot, ``float[N]`` (0 for empty slots)."""
         return torch.where(self.valid, self.difficulty + self.beta * self.co_learnability, 0.0)
 
+    def _state(self) -> tuple:
+        # in-place writes bump a tensor's _version, so direct edits invalidate the cache too
+        return (id(self.difficulty), self.difficulty._version, id(self.co_learnability),
+                self.co_learnability._version, id(self.valid), self.valid._version, self.beta)
+
+    def _rank_keys(self, slots: np.ndarray | None = None) -> np.ndarray:
+        """Distinct int64 keys whose ascending order is the rank order (S descending, then
+        slot index ascending) for ``slots`` (default: all)."""
+        s = self.priority_scores().numpy()
+        if self.rank_over == "occupied":
+            s = np.where(self.valid.numpy(), s, np.float32(-np.inf))
+        idx = np.arange(self.capacity, dtype=np.int64) if slots is None else np.asarray(slots, dtype=np.int64)
+        bits = (-(s[idx] + np.float32(0.0))).astype(np.float32).view(np.int32)  # + 0.0: no -0.0
+        ordered = bits ^ ((bits >> 31) & np.int32(0x7FFFFFFF))  # int order == float order
+        return (ordered.astype(np.int64) << 32) | idx
+
+    def _sorted_keys(self) -> np.ndarray:
+        if self._sorted is None or self._sorted_for != self._state():
+            self._sorted = np.sort(self._rank_keys())
+            self._sorted_for = self._state()
+        return self._sorted
+
+    def _slot_key(self, slot: int, score: float) -> int:
+        """:meth:`_rank_keys` of one occupied slot with priority score ``score`` (pure Python)."""
+        (bits,) = struct.unpack("<i", struct.pack("<f", -(float(np.float32(score)) + 0.0)))
+        ordered = bits ^ ((bits >> 31) & 0x7FFFFFFF)
+        return (ordered << 32) | slot
+
+    def set_slot(self, slot: int, difficulty: float, co_learnability: float = 0.0) -> None:
+        """Write one occupied slot's scores, keeping the cached rank order up to date."""
+        if not bool(self.valid[slot]):
+            raise ValueError(f"set_slot writes occupied slots only; slot {slot} is empty")
+        keys = self._sorted_keys()
+        d, c = self.difficulty.numpy(), self.co_learnability.numpy()
+        old = self._slot_key(slot, d[slot] + np.float32(self.beta) * c[slot])
+        self.difficulty[slot] = difficulty
+        self.co_learnability[slot] = co_learnability
+        new = self._slot_key(slot, d[slot] + np.float32(self.beta) * c[slot])
+        # move the key from its old position p to its new one q, shifting the keys between
+        p = int(np.searchsorted(keys, old))
+        q = int(np.searchsorted(keys, new))
+        if q > p:
+            q -= 1  # the position once the old key is gone
+            keys[p:q] = keys[p + 1:q + 1]
+        else:
+            keys[q + 1:p + 1] = keys[q:p].copy()
+        keys[q] = new
+        self._sorted_for = self._state()
+
+    def lowest_weight_slot(self) -> int:
+        """``argmin P`` over occupied slots (the reference's eviction victim), in numpy.
+
+        Works in rank order (``base`` is already sorted there), so no rank scatter is needed.
+        """
+        order = self._sorted_keys() & np.int64(0xFFFFFFFF)  # slots by rank
+        if self._base_total is not None and bool(self.valid.numpy().all()):  # full: no masks
+            w = (1 - self.staleness_coef) / self._base_total * self._base.numpy()
+            if self.staleness_coef > 0:
+                stale = self.staleness.numpy()[order]
+                total = stale.sum()
+                w = w + self.staleness_coef * (stale / total if total > 0 else 1.0 / self.capacity)
+            return int(order[np.argmin(w)])
+        valid = self.valid.numpy()[order]
+        h = np.where(valid, self._base.numpy(), 0.0)
+        w = (1 - self.staleness_coef) * h / h.sum()
+        if self.staleness_coef > 0:
+            stale = np.where(valid, self.staleness.numpy()[order], 0.0)
+            total = stale.sum()
+            w = w + self.staleness_coef * (stale / total if total > 0 else valid / valid.sum())
+        return int(order[np.argmin(np.where(valid, w, np.inf))])
+
     def ranks(self) -> torch.Tensor:
         """Rank of every slot by ``S`` (1 = highest), ``int64[N]``; unranked empty slots get
         ranks after all occupied ones."""
-        s = self.priority_scores()
-        if self.rank_over == "occupied":
-            s = torch.where(self.valid, s, float("-inf"))
-        order = torch.argsort(-s, stable=True)  # stable: ties by slot index
-        ranks = torch.empty(self.capacity, dtype=torch.int64)
-        ranks[order] = torch.arange(1, self.capacity + 1)
-        return ranks
+        order = self._sorted_keys() & np.int64(0xFFFFFFFF)
+        ranks = np.empty(self.capacity, dtype=np.int64)
+        ranks[order] = np.arange(1, self.capacity + 1)
+        return torch.from_numpy(ranks)
 
     def _normalize(self, w: torch.Tensor) -> torch.Tensor:
         w = torch.where(self.valid, w, 0.0)
@@ -104,7 +186,7 @@ class TaskPrioritySampler(Sampler):
 
     def score_weights(self) -> torch.Tensor:
         """``h``: the rank part of the distribution, ``float[N]``."""
-        return self._normalize(self.ranks().double().pow(-1.0 / self.temperature).float())
+        return self._normalize(self._base[self.ranks() - 1])
 
     def staleness_weights(self) -> torch.Tensor:
         """``c``: the staleness part of the distribution, ``float[N]``."""
@@ -112,6 +194,12 @@ class TaskPrioritySampler(Sampler):
 
     def weights(self, h: torch.Tensor | None = None) -> torch.Tensor:
         """Replay probabilities ``P = (1 − ρ)·h + ρ·c``, ``float[N]`` (0 for empty slots)."""
+        if h is None and bool(self.valid.numpy().all()):
+            # full buffer: in rank order h is the fixed, pre-normalised base
+            order = self._sorted_keys() & np.int64(0xFFFFFFFF)
+            h_np = np.empty(self.capacity, dtype=np.float32)
+            h_np[order] = self._base.numpy() / np.float32(self._base_total)
+            h = torch.from_numpy(h_np)
         h = self.score_weights() if h is None else h
         if self.staleness_coef == 0:
             return h
@@ -119,17 +207,39 @@ class TaskPrioritySampler(Sampler):
 
     # ------------------------------------------------------------------ Sampler API
     def sample(self, storage, batch_size: int) -> tuple[torch.Tensor, dict]:
-        """Draw ``batch_size`` slots one after another (staleness updated after each)."""
+        """Draw ``batch_size`` slots one after another (staleness updated after each).
+
+        Each draw picks the rank part with probability ``1 − ρ`` (else the staleness part)
+        and inverts that part's CDF: exactly ``P = (1 − ρ)·h + ρ·c`` of the moment.
+        """
         if not bool(self.valid.any()):
             raise RuntimeError("cannot sample from an empty level buffer")
-        h = self.score_weights()
-        out = torch.empty(batch_size, dtype=torch.int64)
+        # numpy views of the tensors: per-op overhead is ~1 us instead of ~4 us
+        valid = self.valid.numpy()
+        if bool(valid.all()):  # full buffer: the rank part's CDF in rank order is fixed
+            order = self._sorted_keys() & np.int64(0xFFFFFFFF)
+            cdf_h = self._base_cdf
+        else:
+            order = None
+            cdf_h = np.cumsum(self.score_weights().numpy(), dtype=np.float64)
+        stale = self.staleness.numpy()  # shares memory: updates land in self.staleness
+        u = torch.rand(batch_size, 2, generator=self._rng, dtype=torch.float64).numpy()
+        out = np.empty(batch_size, dtype=np.int64)
+        last = self.capacity - 1
         for m in range(batch_size):
-            i = torch.multinomial(self.weights(h), 1, generator=self._rng)
-            self.staleness += 1
-            self.staleness[i] = 0
+            if u[m, 0] >= self.staleness_coef:  # rank part
+                i = min(int(np.searchsorted(cdf_h, u[m, 1] * cdf_h[-1], side="right")), last)
+                if order is not None:
+                    i = int(order[i])  # rank position -> slot
+            else:  # staleness part (uniform over occupied slots if all are fresh)
+                cdf = np.cumsum(np.where(valid, stale, 0.0), dtype=np.float64)
+                if cdf[-1] <= 0:
+                    cdf = np.cumsum(valid, dtype=np.float64)
+                i = min(int(np.searchsorted(cdf, u[m, 1] * cdf[-1], side="right")), last)
+            stale += 1
+            stale[i] = 0
             out[m] = i
-        return out, {}
+        return torch.from_numpy(out), {}
 
     def update_priority(self, index, priority, *, storage=None) -> None:
         """TorchRL's priority hook: set ``difficulty`` of ``index`` to ``priority``."""
@@ -169,6 +279,7 @@ class TaskPrioritySampler(Sampler):
             raise ValueError(f"sampler state is from another config: {', '.join(mismatched)} differ "
                              f"({ {k: state_dict['config'][k] for k in mismatched} } vs "
                              f"{ {k: getattr(self, k) for k in mismatched} })")
+        self._sorted = None
         self.valid = state_dict["valid"].clone()
         self.difficulty = state_dict["difficulty"].clone()
         self.co_learnability = state_dict["co_learnability"].clone()
