@@ -365,3 +365,12 @@ def test_incremental_rank_cache_matches_a_fresh_sort():
         assert torch.equal(cached, buf.sampler.ranks())
         assert buf.sampler.lowest_weight_slot() == int(torch.where(
             buf.sampler.valid, buf.level_weights(), float("inf")).argmin())
+
+
+def test_dedup_within_one_batch():
+    lv = levels(2)
+    both = torch.stack([lv[0], lv[1], lv[0]])
+    buf = LevelBuffer(capacity=5, preset="reference", seed=0)
+    out = buf.insert_batch(both, torch.tensor([1.0, 2.0, 3.0]))
+    assert out.tolist() == [0, 1, 0] and len(buf) == 2
+    assert buf.sampler.difficulty[0] == 3.0

@@ -140,3 +140,13 @@ def test_validate_names_field_and_batch_index():
         MazeLevel.from_text(ROOM).validate(expected_shape=(15, 15))
     with pytest.raises(ValueError, match="to_text takes one level"):
         batch.to_text()
+
+
+def test_large_batch_torch_bfs_path_agrees_with_the_small_batch_path():
+    from .strategies import random_walled_levels
+
+    levels = random_walled_levels(300, 15, 15, 0.35, torch.Generator().manual_seed(4))  # > 256: torch path
+    big = levels.shortest_path_length(unsolvable=-1)
+    small = torch.cat([levels[i:i + 50].shortest_path_length(unsolvable=-1) for i in range(0, 300, 50)])
+    assert torch.equal(big, small)
+    assert (big == -1).any() and (big > 10).any()  # both solvable and unsolvable levels occur

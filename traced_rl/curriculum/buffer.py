@@ -79,6 +79,7 @@ class LevelBuffer:
         self._ids = torch.full((config.capacity,), -1, dtype=torch.int64)
         self._hash = torch.zeros(config.capacity, dtype=torch.int64)
         self._hash_weights: torch.Tensor | None = None
+        self._slots_by_hash: dict[int, set[int]] = {}  # fingerprint -> slots holding it
         self._next_id = 0
         self.counters = {"inserted": 0, "rejected": 0, "duplicates": 0, "evicted": 0, "replaced": 0,
                          "updated": 0, "replay_decisions": 0, "replays": 0}
@@ -205,6 +206,13 @@ class LevelBuffer:
         for name, values in {**extras, **metrics}.items():
             fill = float("-inf") if name == "max_return" else 0.0
             self.sampler.extra(name, values.dtype, fill)[slot_t] = values[row_t]
+        if self.config.dedup:
+            for slot, old, new in zip(slot_t.tolist(), self._hash[slot_t].tolist(), hashes[row_t].tolist(),
+                                      strict=True):
+                held = self._slots_by_hash.get(old)
+                if held is not None:
+                    held.discard(slot)
+                self._slots_by_hash.setdefault(new, set()).add(slot)
         self._hash[slot_t] = hashes[row_t]
 
     def insert_batch(self, levels, scores: torch.Tensor, extras: dict[str, torch.Tensor] | None = None,
@@ -234,10 +242,18 @@ class LevelBuffer:
         size = len(self)
         heap: list | None = None  # paper eviction: (S, slot) of the evictable slots
         score_list = scores.tolist()
+        if self.config.dedup:  # which newcomers might equal a buffered level (hash match)
+            hash_list = hashes.tolist()
+            maybe = [h in self._slots_by_hash for h in hash_list]
+            batch_hashes: dict[int, int] = {}  # hash -> newcomer of this batch now in the buffer
         for b in range(n):
             score = score_list[b]
             if self.config.dedup:
-                dup = self._find_duplicate(levels, b, hashes[b])
+                dup = self._find_duplicate(levels, b, hashes[b]) if maybe[b] else -1
+                earlier = batch_hashes.get(hash_list[b])
+                if dup < 0 and earlier is not None and out[earlier] >= 0 and bool(
+                        (levels[earlier].to_tensordict() == levels[b].to_tensordict()).all()):
+                    dup = int(out[earlier])  # equal to a newcomer of this very batch
                 if dup >= 0:
                     s.staleness += 1
                     s.staleness[dup] = 0
@@ -261,17 +277,19 @@ class LevelBuffer:
                 s.co_learnability[slot] = 0.0
             else:
                 slot = self._victim()
-                if score < s.difficulty[slot].item():
+                if score < s.difficulty.numpy()[slot]:
                     self.counters["rejected"] += 1
                     continue
                 s.set_slot(slot, score, 0.0)  # keeps the rank cache: the next victim needs it
             if slot in occupant:  # a newcomer of this very batch is evicted again
                 out[occupant[slot]] = -1
+            if self.config.dedup:
+                batch_hashes[hash_list[b]] = b
             if slot < len(self._rb.storage) or slot in occupant:
                 self.counters["evicted"] += 1
             occupant[slot] = b
-            s.staleness[slot] = 0.0
-            self._ids[slot] = self._next_id
+            s.staleness.numpy()[slot] = 0.0
+            self._ids.numpy()[slot] = self._next_id
             self._next_id += 1
             written.append(slot)
             rows.append(b)
@@ -405,9 +423,15 @@ class LevelBuffer:
         self.sampler.load_state_dict(state["sampler"])
         self.colearn.load_state_dict(state["colearn"])
         self._ids, self._hash = state["ids"].clone(), state["hash"].clone()
+        self._reindex_hashes()
         self._next_id = int(state["next_id"])
         self.rng.set_state(state["rng"])
         self.counters = dict(state["counters"])
+
+    def _reindex_hashes(self) -> None:
+        self._slots_by_hash = {}
+        for slot in self.sampler.valid.nonzero().squeeze(-1).tolist():
+            self._slots_by_hash.setdefault(int(self._hash[slot]), set()).add(slot)
 
     def dumps(self, path) -> None:
         """Write the whole buffer (levels, sampler, Co-Learnability, ids, rng) under ``path``."""
@@ -428,6 +452,7 @@ class LevelBuffer:
         extra = torch.load(path / "level_buffer.pt", weights_only=False)
         self.colearn.load_state_dict(extra["colearn"])
         self._ids, self._hash = extra["ids"].clone(), extra["hash"].clone()
+        self._reindex_hashes()
         self._next_id = int(extra["next_id"])
         self.rng.set_state(extra["rng"])
         self.counters = dict(extra["counters"])

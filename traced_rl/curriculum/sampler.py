@@ -70,6 +70,7 @@ class TaskPrioritySampler(Sampler):
         self._base = torch.arange(1, capacity + 1, dtype=torch.float64).pow(-1.0 / self.temperature).float()
         self._base_total = float(self._base.double().sum())
         self._base_cdf = np.cumsum(self._base.numpy(), dtype=np.float64)  # rank order
+        self._base_weight = (1 - self.staleness_coef) / self._base_total * self._base.numpy()
         self._empty()
 
     # ------------------------------------------------------------------ state
@@ -130,10 +131,12 @@ class TaskPrioritySampler(Sampler):
         if not bool(self.valid[slot]):
             raise ValueError(f"set_slot writes occupied slots only; slot {slot} is empty")
         keys = self._sorted_keys()
+        # numpy views: writes through them skip torch's version counter, which is fine here
+        # because the cache is brought up to date right below
         d, c = self.difficulty.numpy(), self.co_learnability.numpy()
         old = self._slot_key(slot, d[slot] + np.float32(self.beta) * c[slot])
-        self.difficulty[slot] = difficulty
-        self.co_learnability[slot] = co_learnability
+        d[slot] = difficulty
+        c[slot] = co_learnability
         new = self._slot_key(slot, d[slot] + np.float32(self.beta) * c[slot])
         # move the key from its old position p to its new one q, shifting the keys between
         p = int(np.searchsorted(keys, old))
@@ -152,8 +155,8 @@ class TaskPrioritySampler(Sampler):
         Works in rank order (``base`` is already sorted there), so no rank scatter is needed.
         """
         order = self._sorted_keys() & np.int64(0xFFFFFFFF)  # slots by rank
-        if self._base_total is not None and bool(self.valid.numpy().all()):  # full: no masks
-            w = (1 - self.staleness_coef) / self._base_total * self._base.numpy()
+        if bool(self.valid.numpy().all()):  # full: no masks
+            w = self._base_weight
             if self.staleness_coef > 0:
                 stale = self.staleness.numpy()[order]
                 total = stale.sum()

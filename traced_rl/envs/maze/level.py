@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 from tensordict import tensorclass
 
@@ -307,6 +308,10 @@ def _bfs(walls: torch.Tensor, source: torch.Tensor, target: torch.Tensor | None)
     walls = walls.reshape(-1, h, w)
     src = source.reshape(-1, 2)
     if target is not None and w <= 62:
+        if walls.device.type == "cpu" and walls.shape[0] <= 256:
+            # small CPU batches: the same algorithm in numpy, whose per-op cost is ~3x lower
+            dist = _bfs_bits_numpy(walls.numpy(), src.numpy(), target.reshape(-1, 2).numpy())
+            return torch.from_numpy(dist).reshape(batch)
         return _bfs_bits(walls, src, target.reshape(-1, 2)).reshape(batch)
     n = walls.shape[0]
     free = ~walls
@@ -378,3 +383,30 @@ def _bfs_bits(walls: torch.Tensor, src: torch.Tensor, tgt: torch.Tensor) -> torc
                 tbit, trow, alive_idx = tbit[keep], trow[keep], alive_idx[keep]
     out[alive_idx] = dist
     return out
+
+
+def _bfs_bits_numpy(walls: np.ndarray, src: np.ndarray, tgt: np.ndarray) -> np.ndarray:
+    """:func:`_bfs_bits` in numpy (CPU), for small batches where per-op overhead dominates."""
+    n, h, w = walls.shape
+    bits = np.left_shift(np.int64(1), np.arange(w, dtype=np.int64))
+    open_cells = ((~walls).astype(np.int64) * bits).sum(-1)  # [n, h]
+    ar = np.arange(n)
+    frontier = np.zeros((n, h), dtype=np.int64)
+    frontier[ar, src[:, 1]] = np.left_shift(np.int64(1), src[:, 0])
+    frontier &= open_cells
+    unreached = open_cells ^ frontier
+    tbit = np.left_shift(np.int64(1), tgt[:, 0])
+    trow = tgt[:, 1]
+    dist = np.where((frontier[ar, trow] & tbit) != 0, 0, -1)
+    grow = np.empty_like(frontier)
+    for k in range(1, h * w + 1):
+        np.bitwise_or(frontier << 1, frontier >> 1, out=grow)
+        grow[:, 1:] |= frontier[:, :-1]
+        grow[:, :-1] |= frontier[:, 1:]
+        frontier = grow & unreached
+        unreached ^= frontier
+        hit = (frontier[ar, trow] & tbit) != 0
+        dist[hit] = k
+        if k % 8 == 0 and not ((dist < 0) & frontier.any(1)).any():
+            break
+    return dist
