@@ -146,7 +146,10 @@ class LevelBuffer:
 
     # ------------------------------------------------------------------ writes
     def _level_hash(self, levels: TensorDictBase) -> torch.Tensor:
-        """An int64 fingerprint per level (collisions are re-checked exactly)."""
+        """An int64 fingerprint per level (collisions are re-checked exactly); zeros when
+        ``dedup`` is off (nothing reads them then)."""
+        if not self.config.dedup:
+            return torch.zeros(levels.shape[0], dtype=torch.int64)
         td = levels.to_tensordict() if hasattr(levels, "to_tensordict") else levels
         flat = torch.cat([v.reshape(v.shape[0], -1).to(torch.int64) if not v.is_floating_point()
                           else v.reshape(v.shape[0], -1).double().view(torch.int64)
@@ -162,13 +165,6 @@ class LevelBuffer:
             if bool((self._rb[slot].to_tensordict() == levels[b].to_tensordict()).all()):
                 return slot
         return -1
-
-    def _victim(self) -> int:
-        """The slot a newcomer would take in a full buffer."""
-        valid = self.sampler.valid
-        if self.config.eviction == "paper":  # lowest priority = lowest S (ties: lowest slot)
-            return int(torch.where(valid, self.sampler.priority_scores(), float("inf")).argmin())
-        return self.sampler.lowest_weight_slot()  # lowest P
 
     def _eviction_heap(self, remaining: int) -> list[tuple[float, int]]:
         """``(S, slot)`` of the ``remaining + 1`` lowest-priority slots, as a heap.
@@ -235,7 +231,7 @@ class LevelBuffer:
         scores, extras, n = self._check_batch(levels, scores, extras)
         hashes = self._level_hash(levels)
         metrics = self.level_metrics(levels) if self.level_metrics is not None else {}
-        out = torch.full((n,), -1, dtype=torch.int64)
+        out = [-1] * n
         s = self.sampler
         written, rows = [], []
         occupant: dict[int, int] = {}  # slot -> the newcomer of this batch now in it
@@ -253,7 +249,7 @@ class LevelBuffer:
                 earlier = batch_hashes.get(hash_list[b])
                 if dup < 0 and earlier is not None and out[earlier] >= 0 and bool(
                         (levels[earlier].to_tensordict() == levels[b].to_tensordict()).all()):
-                    dup = int(out[earlier])  # equal to a newcomer of this very batch
+                    dup = out[earlier]  # equal to a newcomer of this very batch
                 if dup >= 0:
                     s.staleness += 1
                     s.staleness[dup] = 0
@@ -275,12 +271,11 @@ class LevelBuffer:
                 heapq.heappush(heap, (float(np.float32(score)), slot))
                 s.difficulty[slot] = score
                 s.co_learnability[slot] = 0.0
-            else:
-                slot = self._victim()
-                if score < s.difficulty.numpy()[slot]:
+            else:  # reference: the lowest-probability slot, if the newcomer scores as high
+                slot = s.evict_for(score)
+                if slot < 0:
                     self.counters["rejected"] += 1
                     continue
-                s.set_slot(slot, score, 0.0)  # keeps the rank cache: the next victim needs it
             if slot in occupant:  # a newcomer of this very batch is evicted again
                 out[occupant[slot]] = -1
             if self.config.dedup:
@@ -296,6 +291,7 @@ class LevelBuffer:
             out[b] = slot
         self._store(written, levels, rows, extras, metrics, hashes)
         self.counters["inserted"] += len(written)
+        out = torch.tensor(out, dtype=torch.int64)
         kept = (out >= 0).nonzero().squeeze(-1)
         if kept.numel():
             slots = out[kept]

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 
 from traced_rl.curriculum.sampler import TaskPrioritySampler
@@ -101,18 +102,20 @@ class ReferenceCoLearnability:
         self.changed[slots] = True
 
     def end_cycle(self, sampler: TaskPrioritySampler, slot_of_id) -> dict[str, float]:
-        ch = self.changed & sampler.valid
-        current = sampler.difficulty
-        fresh = ~self.used & (self.prev == 0)
-        d = torch.where(fresh, 0.0, self.prev - current)[ch]
-        self.prev = torch.where(ch, current, self.prev)
-        self.used |= ch
-        self.changed &= ~ch
-        stats = _stats(d)
-        if d.numel():
+        # numpy views of the per-slot tensors (in place, ~1 us per op)
+        prev, used, changed = self.prev.numpy(), self.used.numpy(), self.changed.numpy()
+        ch = changed & sampler.valid.numpy()
+        current = sampler.difficulty.numpy()
+        fresh = ~used & (prev == 0)
+        d = np.where(fresh, 0.0, prev - current)[ch]
+        prev[ch] = current[ch]
+        used |= ch
+        changed &= ~ch
+        stats = _stats(torch.from_numpy(d.astype(np.float32)))
+        if d.size:
             sampler.co_learnability[self.last_changed] += float(d.mean())
             stats["num_credited"] = int(self.last_changed.sum())
-        self.last_changed = ch
+        self.last_changed = torch.from_numpy(ch.copy())
         return stats
 
     def state_dict(self) -> dict[str, Any]:

@@ -117,8 +117,25 @@ class TaskPrioritySampler(Sampler):
     def _sorted_keys(self) -> np.ndarray:
         if self._sorted is None or self._sorted_for != self._state():
             self._sorted = np.sort(self._rank_keys())
+            self._order = self._sorted & np.int64(0xFFFFFFFF)  # slots by rank
             self._sorted_for = self._state()
         return self._sorted
+
+    def _move_key(self, p: int, new: int) -> None:
+        """Move the cached key at position ``p`` to where key ``new`` belongs (and the slot
+        order with it), shifting the keys in between."""
+        keys, order = self._sorted, self._order
+        slot = order[p]
+        q = int(np.searchsorted(keys, new))
+        if q > p:
+            q -= 1  # the position once the old key is gone
+            keys[p:q] = keys[p + 1:q + 1]
+            order[p:q] = order[p + 1:q + 1]
+        else:
+            keys[q + 1:p + 1] = keys[q:p].copy()
+            order[q + 1:p + 1] = order[q:p].copy()
+        keys[q] = new
+        order[q] = slot
 
     def _slot_key(self, slot: int, score: float) -> int:
         """:meth:`_rank_keys` of one occupied slot with priority score ``score`` (pure Python)."""
@@ -138,38 +155,56 @@ class TaskPrioritySampler(Sampler):
         d[slot] = difficulty
         c[slot] = co_learnability
         new = self._slot_key(slot, d[slot] + np.float32(self.beta) * c[slot])
-        # move the key from its old position p to its new one q, shifting the keys between
-        p = int(np.searchsorted(keys, old))
-        q = int(np.searchsorted(keys, new))
-        if q > p:
-            q -= 1  # the position once the old key is gone
-            keys[p:q] = keys[p + 1:q + 1]
-        else:
-            keys[q + 1:p + 1] = keys[q:p].copy()
-        keys[q] = new
+        self._move_key(int(np.searchsorted(keys, old)), new)
         self._sorted_for = self._state()
 
-    def lowest_weight_slot(self) -> int:
-        """``argmin P`` over occupied slots (the reference's eviction victim), in numpy.
+    def _lowest_weight_rank(self, full: bool | None = None) -> int:
+        """Rank position (in the cached order) of the occupied slot with the lowest ``P``.
 
-        Works in rank order (``base`` is already sorted there), so no rank scatter is needed.
-        """
-        order = self._sorted_keys() & np.int64(0xFFFFFFFF)  # slots by rank
-        if bool(self.valid.numpy().all()):  # full: no masks
-            w = self._base_weight
-            if self.staleness_coef > 0:
-                stale = self.staleness.numpy()[order]
-                total = stale.sum()
-                w = w + self.staleness_coef * (stale / total if total > 0 else 1.0 / self.capacity)
-            return int(order[np.argmin(w)])
+        ``full``: the caller knows whether every slot is occupied (saves a pass)."""
+        self._sorted_keys()
+        order = self._order
+        if full is None:
+            full = bool(self.valid.numpy().all())
+        if full:  # in rank order h is the fixed base
+            if self.staleness_coef == 0:
+                return int(np.argmin(self._base_weight))
+            st = self.staleness.numpy()[order]
+            total = st.sum()
+            if total <= 0:
+                return int(np.argmin(self._base_weight))  # c uniform: no effect on the argmin
+            return int(np.argmin(self._base_weight + (self.staleness_coef / total) * st))
         valid = self.valid.numpy()[order]
         h = np.where(valid, self._base.numpy(), 0.0)
         w = (1 - self.staleness_coef) * h / h.sum()
         if self.staleness_coef > 0:
-            stale = np.where(valid, self.staleness.numpy()[order], 0.0)
-            total = stale.sum()
-            w = w + self.staleness_coef * (stale / total if total > 0 else valid / valid.sum())
-        return int(order[np.argmin(np.where(valid, w, np.inf))])
+            st = np.where(valid, self.staleness.numpy()[order], 0.0)
+            total = st.sum()
+            w = w + self.staleness_coef * (st / total if total > 0 else valid / valid.sum())
+        return int(np.argmin(np.where(valid, w, np.inf)))
+
+    def lowest_weight_slot(self) -> int:
+        """``argmin P`` over occupied slots: the reference's eviction victim."""
+        return int(self._order[self._lowest_weight_rank()])
+
+    def evict_for(self, score: float) -> int:
+        """Reference eviction (spec §1.6) in a full buffer: the lowest-probability slot takes
+        a newcomer of ``score`` if ``score >=`` its difficulty.
+
+        Returns the slot, already holding the newcomer's difficulty (CL 0, staleness 0), or
+        −1 when the newcomer is rejected. One numpy pass over the cached rank order.
+        """
+        r = self._lowest_weight_rank(full=True)
+        slot = int(self._order[r])
+        d = self.difficulty.numpy()
+        if score < d[slot]:
+            return -1
+        # numpy views: no version bump, and the cached order is updated right here
+        d[slot] = score
+        self.co_learnability.numpy()[slot] = 0.0
+        self.staleness.numpy()[slot] = 0.0
+        self._move_key(r, self._slot_key(slot, d[slot]))
+        return slot
 
     def ranks(self) -> torch.Tensor:
         """Rank of every slot by ``S`` (1 = highest), ``int64[N]``; unranked empty slots get
@@ -235,7 +270,7 @@ class TaskPrioritySampler(Sampler):
                 if order is not None:
                     i = int(order[i])  # rank position -> slot
             else:  # staleness part (uniform over occupied slots if all are fresh)
-                cdf = np.cumsum(np.where(valid, stale, 0.0), dtype=np.float64)
+                cdf = np.cumsum(stale if order is not None else np.where(valid, stale, 0.0), dtype=np.float64)
                 if cdf[-1] <= 0:
                     cdf = np.cumsum(valid, dtype=np.float64)
                 i = min(int(np.searchsorted(cdf, u[m, 1] * cdf[-1], side="right")), last)
