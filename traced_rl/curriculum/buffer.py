@@ -196,9 +196,9 @@ class LevelBuffer:
             order = torch.argsort(slot_t[grow])
             storage.set(slot_t[grow][order], levels[row_t[grow][order]], set_cursor=True)
         if bool((~grow).any()):
-            rows_kept = row_t[~grow]
-            same = rows_kept.numel() == levels.shape[0] and bool((rows_kept == torch.arange(rows_kept.numel())).all())
-            storage.set(slot_t[~grow], levels if same else levels[rows_kept], set_cursor=False)
+            kept = row_t[~grow]
+            same = kept.numel() == levels.shape[0] and bool((kept == torch.arange(kept.numel())).all())
+            storage.set(slot_t[~grow], levels if same else levels[kept], set_cursor=False)
         for name, values in {**extras, **metrics}.items():
             fill = float("-inf") if name == "max_return" else 0.0
             self.sampler.extra(name, values.dtype, fill)[slot_t] = values[row_t]
@@ -236,6 +236,7 @@ class LevelBuffer:
         written, rows = [], []
         occupant: dict[int, int] = {}  # slot -> the newcomer of this batch now in it
         size = len(self)
+        stored = len(self._rb.storage)  # slots below this already hold a level
         heap: list | None = None  # paper eviction: (S, slot) of the evictable slots
         score_list = scores.tolist()
         if self.config.dedup:  # which newcomers might equal a buffered level (hash match)
@@ -280,7 +281,7 @@ class LevelBuffer:
                 out[occupant[slot]] = -1
             if self.config.dedup:
                 batch_hashes[hash_list[b]] = b
-            if slot < len(self._rb.storage) or slot in occupant:
+            if slot < stored or slot in occupant:
                 self.counters["evicted"] += 1
             occupant[slot] = b
             s.staleness.numpy()[slot] = 0.0
@@ -376,10 +377,12 @@ class LevelBuffer:
         return scores, extras, n
 
     def _check_slots(self, indices: torch.Tensor) -> None:
-        if indices.numel() and (int(indices.min()) < 0 or int(indices.max()) >= self.capacity):
-            raise IndexError(f"slot indices must be in [0, {self.capacity}), got {indices.tolist()}")
-        if indices.numel() and not bool(self.sampler.valid[indices].all()):
-            raise IndexError(f"slots {indices[~self.sampler.valid[indices]].tolist()} of the level buffer are empty")
+        idx = indices.numpy()
+        if idx.size and (idx.min() < 0 or idx.max() >= self.capacity):
+            raise IndexError(f"slot indices must be in [0, {self.capacity}), got {idx.tolist()}")
+        valid = self.sampler.valid.numpy()[idx]
+        if not valid.all():
+            raise IndexError(f"slots {idx[~valid].tolist()} of the level buffer are empty")
 
     # ------------------------------------------------------------------ stats
     def stats(self) -> dict[str, float]:
@@ -393,11 +396,11 @@ class LevelBuffer:
         p = s.weights().numpy()
         vn = v.numpy()
         diff = s.difficulty.numpy()[vn]
+        cl = s.co_learnability.numpy()[vn]
         out.update(
             difficulty_mean=float(diff.mean()), difficulty_max=float(diff.max()),
-            staleness_mean=float(s.staleness.numpy()[vn].mean()),
-            co_learnability_mean=float(s.co_learnability.numpy()[vn].mean()),
-            priority_max=float(s.priority_scores().numpy()[vn].max()),
+            staleness_mean=float(s.staleness.numpy()[vn].mean()), co_learnability_mean=float(cl.mean()),
+            priority_max=float((diff + np.float32(s.beta) * cl).max()),
         )
         for name, values in s.extras.items():
             vals = np.nan_to_num(values.numpy().astype(np.float64), nan=0.0, posinf=0.0, neginf=0.0)
