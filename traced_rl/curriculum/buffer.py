@@ -408,50 +408,47 @@ class LevelBuffer:
         return out
 
     # ------------------------------------------------------------------ checkpoints
-    def state_dict(self) -> dict[str, Any]:
-        return {"config": self.config.to_dict(), "storage": self._rb.storage.state_dict(),
-                "sampler": self.sampler.state_dict(), "colearn": self.colearn.state_dict(),
+    def _extra_state(self) -> dict[str, Any]:
+        return {"config": self.config.to_dict(), "colearn": self.colearn.state_dict(),
                 "ids": self._ids.clone(), "hash": self._hash.clone(), "next_id": self._next_id,
                 "rng": self.rng.get_state(), "counters": dict(self.counters)}
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        mismatched = sorted(k for k, v in state["config"].items() if self.config.to_dict()[k] != v)
+    def _check_config(self, saved: dict[str, Any], source: str) -> None:
+        mine = self.config.to_dict()
+        mismatched = sorted(k for k, v in saved.items() if mine.get(k) != v)
         if mismatched:
-            raise ValueError(f"level buffer state is from another config; mismatched keys: {mismatched}")
-        self._rb.storage.load_state_dict(state["storage"])
-        self.sampler.load_state_dict(state["sampler"])
-        self.colearn.load_state_dict(state["colearn"])
-        self._ids, self._hash = state["ids"].clone(), state["hash"].clone()
-        self._reindex_hashes()
-        self._next_id = int(state["next_id"])
-        self.rng.set_state(state["rng"])
-        self.counters = dict(state["counters"])
+            raise ValueError(f"{source} is from another config; mismatched keys: {mismatched}")
 
-    def _reindex_hashes(self) -> None:
+    def _load_extra(self, extra: dict[str, Any]) -> None:
+        self.colearn.load_state_dict(extra["colearn"])
+        self._ids, self._hash = extra["ids"].clone(), extra["hash"].clone()
         self._slots_by_hash = {}
         for slot in self.sampler.valid.nonzero().squeeze(-1).tolist():
             self._slots_by_hash.setdefault(int(self._hash[slot]), set()).add(slot)
+        self._next_id = int(extra["next_id"])
+        self.rng.set_state(extra["rng"])
+        self.counters = dict(extra["counters"])
+
+    def state_dict(self) -> dict[str, Any]:
+        return {**self._extra_state(), "storage": self._rb.storage.state_dict(),
+                "sampler": self.sampler.state_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self._check_config(state["config"], "level buffer state")
+        self._rb.storage.load_state_dict(state["storage"])
+        self.sampler.load_state_dict(state["sampler"])
+        self._load_extra(state)
 
     def dumps(self, path) -> None:
         """Write the whole buffer (levels, sampler, Co-Learnability, ids, rng) under ``path``."""
         path = Path(path)
         path.mkdir(parents=True, exist_ok=True)
         self._rb.dumps(path / "replay_buffer")
-        extra = {k: v for k, v in self.state_dict().items() if k not in ("storage", "sampler")}
-        torch.save(extra, path / "level_buffer.pt")
+        torch.save(self._extra_state(), path / "level_buffer.pt")
         (path / "config.json").write_text(json.dumps(self.config.to_dict(), indent=1))
 
     def loads(self, path) -> None:
         path = Path(path)
-        saved = json.loads((path / "config.json").read_text())
-        mismatched = sorted(k for k, v in saved.items() if self.config.to_dict()[k] != v)
-        if mismatched:
-            raise ValueError(f"level buffer at {path} is from another config; mismatched keys: {mismatched}")
+        self._check_config(json.loads((path / "config.json").read_text()), f"level buffer at {path}")
         self._rb.loads(path / "replay_buffer")
-        extra = torch.load(path / "level_buffer.pt", weights_only=False)
-        self.colearn.load_state_dict(extra["colearn"])
-        self._ids, self._hash = extra["ids"].clone(), extra["hash"].clone()
-        self._reindex_hashes()
-        self._next_id = int(extra["next_id"])
-        self.rng.set_state(extra["rng"])
-        self.counters = dict(extra["counters"])
+        self._load_extra(torch.load(path / "level_buffer.pt", weights_only=False))

@@ -143,21 +143,6 @@ class TaskPrioritySampler(Sampler):
         ordered = bits ^ ((bits >> 31) & 0x7FFFFFFF)
         return (ordered << 32) | slot
 
-    def set_slot(self, slot: int, difficulty: float, co_learnability: float = 0.0) -> None:
-        """Write one occupied slot's scores, keeping the cached rank order up to date."""
-        if not bool(self.valid[slot]):
-            raise ValueError(f"set_slot writes occupied slots only; slot {slot} is empty")
-        keys = self._sorted_keys()
-        # numpy views: writes through them skip torch's version counter, which is fine here
-        # because the cache is brought up to date right below
-        d, c = self.difficulty.numpy(), self.co_learnability.numpy()
-        old = self._slot_key(slot, d[slot] + np.float32(self.beta) * c[slot])
-        d[slot] = difficulty
-        c[slot] = co_learnability
-        new = self._slot_key(slot, d[slot] + np.float32(self.beta) * c[slot])
-        self._move_key(int(np.searchsorted(keys, old)), new)
-        self._sorted_for = self._state()
-
     def _lowest_weight_rank(self, full: bool | None = None) -> int:
         """Rank position (in the cached order) of the occupied slot with the lowest ``P``.
 
