@@ -124,12 +124,10 @@ def test_view_formula_by_hand():
 
 
 @pytest.mark.parametrize("d", range(4))
-def test_view_cells_match_env_observation(d):
-    from traced_rl.envs.maze.env import _view_offsets  # the env's own view geometry
-
-    off = _view_offsets(5)[d].reshape(-1, 2).numpy()
-    assert (view_cells((4, 6), d, 5) == off + np.array([4, 6])).all()
-    assert expected_view((4, 6), d, 5, 99, 99) == {tuple(c) for c in (off + [4, 6]).tolist()}
+def test_view_cells_match_the_hand_written_view(d):
+    # view_cells uses the env's geometry (level.view_offsets); expected_view is written out here
+    cells = {tuple(c) for c in view_cells((4, 6), d, 5).tolist()}
+    assert cells == expected_view((4, 6), d, 5, 99, 99)
 
 
 @pytest.mark.parametrize("d", range(4))

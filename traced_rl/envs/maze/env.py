@@ -36,7 +36,7 @@ from torchrl.data.tensor_specs import Binary, Bounded, Categorical, Composite, U
 from torchrl.envs.common import EnvBase
 
 from traced_rl.envs.maze.generators import EmptyRoomGenerator
-from traced_rl.envs.maze.level import DIR_TO_VEC, MazeLevel
+from traced_rl.envs.maze.level import DIR_TO_VEC, MazeLevel, view_offsets
 
 __all__ = ["MazeEnv", "NUM_ACTIONS", "Actions"]
 
@@ -52,22 +52,6 @@ class Actions:
 # cell codes in the padded grid, and their MiniGrid (type, colour, state) encoding
 _EMPTY, _WALL, _GOAL, _UNSEEN = 0, 1, 2, 3
 _ENCODING = torch.tensor([[1, 0, 0], [2, 5, 0], [8, 1, 0], [0, 0, 0]], dtype=torch.uint8)
-
-
-def _view_offsets(view_size: int) -> torch.Tensor:
-    """World offsets ``(dx, dy)`` of view cell ``[i, j]`` for each direction: ``int64[4, V, V, 2]``.
-
-    View cell ``(i, j)`` lies ``V - 1 - j`` cells ahead of the agent and ``i - V // 2``
-    cells to its right (MiniGrid's slice + rotate, written as one formula).
-    """
-    v = view_size
-    i = torch.arange(v).view(v, 1, 1)
-    j = torch.arange(v).view(1, v, 1)
-    out = []
-    for d in range(4):
-        fwd, right = DIR_TO_VEC[d], DIR_TO_VEC[(d + 1) % 4]
-        out.append(fwd * (v - 1 - j) + right * (i - v // 2))
-    return torch.stack(out)
 
 
 class _State:
@@ -128,7 +112,7 @@ class MazeEnv(EnvBase):
         dev = self.device
 
         # views and moves as offsets in the flattened padded grid
-        off = _view_offsets(view_size)
+        off = view_offsets(view_size)
         self._view_delta = (off[..., 1] * wp + off[..., 0]).reshape(4, view_size * view_size).to(dev)
         self._agent_view_cell = (view_size // 2) * view_size + view_size - 1
         fwd_delta = DIR_TO_VEC[:, 1] * wp + DIR_TO_VEC[:, 0]

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from tensordict import tensorclass
 
-__all__ = ["MazeLevel", "parse_layout", "unsolvable_length", "DIR_TO_VEC"]
+__all__ = ["MazeLevel", "parse_layout", "unsolvable_length", "view_offsets", "DIR_TO_VEC"]
 
 # (dx, dy) for directions 0..3, MiniGrid's DIR_TO_VEC.
 DIR_TO_VEC = torch.tensor([[1, 0], [0, 1], [-1, 0], [0, -1]], dtype=torch.int64)
@@ -76,6 +76,22 @@ def parse_layout(text: str) -> tuple[torch.Tensor, list[tuple[int, int]], list[t
             elif ch == _CANDIDATE:
                 candidates.append((x, y))
     return walls, agents, goals, candidates
+
+
+def view_offsets(view_size: int) -> torch.Tensor:
+    """World offsets ``(dx, dy)`` of egocentric view cell ``[i, j]`` per direction, ``int64[4, V, V, 2]``.
+
+    View cell ``(i, j)`` lies ``V - 1 - j`` cells ahead of the agent and ``i - V // 2``
+    cells to its right (MiniGrid's slice + rotate, written as one formula).
+    """
+    v = view_size
+    i = torch.arange(v).view(v, 1, 1)
+    j = torch.arange(v).view(1, v, 1)
+    out = []
+    for d in range(4):
+        fwd, right = DIR_TO_VEC[d], DIR_TO_VEC[(d + 1) % 4]
+        out.append(fwd * (v - 1 - j) + right * (i - v // 2))
+    return torch.stack(out)
 
 
 @tensorclass

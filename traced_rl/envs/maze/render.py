@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
-from traced_rl.envs.maze.level import MazeLevel
+from traced_rl.envs.maze.level import MazeLevel, view_offsets
 
 if TYPE_CHECKING:
     from traced_rl.envs.maze.env import MazeEnv
@@ -52,8 +52,6 @@ VIEW_RGB = np.array([255, 215, 40], dtype=np.float32)
 VIEW_ALPHA = 0.35
 GRID_LINE_SHADE = 0.82  # grid-line pixels are their tile's colour times this
 
-# (dx, dy) for directions 0 east, 1 south, 2 west, 3 north (as level.DIR_TO_VEC)
-_DIR_VEC = np.array([[1, 0], [0, 1], [-1, 0], [0, -1]], dtype=np.int64)
 
 _EXTRA_HINT = "install the 'viz' extra: pip install -e \".[viz]\" (or the 'dev' extra)"
 
@@ -105,10 +103,7 @@ def view_cells(agent_pos: Sequence[int], agent_dir: int, view_size: int) -> np.n
     right of the agent (the right of direction ``d`` is ``(d + 1) % 4``), as in
     :class:`~traced_rl.envs.maze.env.MazeEnv`'s observation. Cells may fall outside the grid.
     """
-    v = view_size
-    i, j = np.meshgrid(np.arange(v), np.arange(v), indexing="ij")
-    fwd, right = _DIR_VEC[agent_dir % 4], _DIR_VEC[(agent_dir + 1) % 4]
-    off = fwd * (v - 1 - j)[..., None] + right * (i - v // 2)[..., None]  # [V, V, 2]
+    off = view_offsets(view_size)[int(agent_dir) % 4].numpy()  # [V, V, 2], the env's geometry
     return (np.asarray(agent_pos, dtype=np.int64) + off).reshape(-1, 2)
 
 
