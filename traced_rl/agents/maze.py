@@ -1,0 +1,137 @@
+"""The paper's maze student as TorchRL modules (spec §7.1).
+
+    image uint8[5, 5, 3] ── /10, channels first ── Conv(3→16, 3x3, valid) ── flatten ── ReLU ─┐
+    direction int64 ── one-hot(4) ── Linear(4→5) ──────────────────────────────────────────────┤ concat 149
+                                                                               LSTM(149→256) ◄─┘
+                              actor: [Linear 32, Tanh] x len(heads) ── Linear(→7) ── Categorical
+                              critic: [Linear 32, Tanh] x len(heads) ── Linear(→1)
+
+The encoder and the LSTM are shared by actor and critic (an ``ActorValueOperator``). The
+paper's table says heads of ``[32, 32]``; the official code has one hidden layer of 32
+(``heads=(32,)``, the reference preset). Initialisation as the official code: orthogonal
+hidden layers (gain √2), orthogonal actor output (gain 0.01) and critic output (gain 1),
+zero biases, orthogonal LSTM weights with zero biases, Xavier-uniform conv, torch's default
+for the direction embedding.
+
+The LSTM is TorchRL's ``LSTMModule``: the env needs ``InitTracker()`` and the module's
+``make_tensordict_primer()`` (see :func:`make_maze_agent`) so hidden states reset at episode
+starts and travel in the batch; in ``set_recurrent_mode(True)`` the same modules process
+whole ``[N, T]`` sequences for PPO and GAE.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.modules import ActorValueOperator, LSTMModule, ProbabilisticActor, ValueOperator
+
+__all__ = ["MazeAgentConfig", "MazeEncoder", "MazeAgent", "make_maze_agent"]
+
+
+@dataclass(frozen=True)
+class MazeAgentConfig:
+    """Sizes of the maze actor-critic (paper / spec §7.1 defaults)."""
+
+    view_size: int = 5
+    num_actions: int = 7
+    conv_channels: int = 16
+    direction_embed: int = 5
+    hidden_size: int = 256
+    heads: tuple[int, ...] = (32, 32)
+
+    def __post_init__(self) -> None:
+        if self.view_size < 3:
+            raise ValueError(f"view_size must be >= 3 for a 3x3 valid conv, got {self.view_size}")
+        for name in ("num_actions", "conv_channels", "direction_embed", "hidden_size"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if any(h < 1 for h in self.heads):
+            raise ValueError(f"heads must be positive layer sizes, got {self.heads}")
+        object.__setattr__(self, "heads", tuple(int(h) for h in self.heads))
+
+    @property
+    def embed_size(self) -> int:
+        return self.conv_channels * (self.view_size - 2) ** 2 + self.direction_embed
+
+
+class MazeEncoder(nn.Module):
+    """``image uint8[*B, V, V, 3]``, ``direction int64[*B]`` -> ``float[*B, embed_size]``."""
+
+    def __init__(self, cfg: MazeAgentConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.conv = nn.Conv2d(3, cfg.conv_channels, 3)
+        self.direction = nn.Linear(4, cfg.direction_embed)
+        nn.init.xavier_uniform_(self.conv.weight)
+        nn.init.zeros_(self.conv.bias)
+
+    def forward(self, image: torch.Tensor, direction: torch.Tensor) -> torch.Tensor:
+        lead = image.shape[:-3]
+        x = image.reshape(-1, *image.shape[-3:]).movedim(-1, 1).float() / 10.0  # [M, 3, x, y]
+        x = torch.relu(self.conv(x).flatten(1))
+        d = self.direction(nn.functional.one_hot(direction.reshape(-1).long(), 4).float())
+        return torch.cat([x, d], -1).reshape(*lead, -1)
+
+
+def _head(in_size: int, hidden: Sequence[int], out: int, out_gain: float) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for size in hidden:
+        linear = nn.Linear(in_size, size)
+        nn.init.orthogonal_(linear.weight, gain=math.sqrt(2))
+        nn.init.zeros_(linear.bias)
+        layers += [linear, nn.Tanh()]
+        in_size = size
+    final = nn.Linear(in_size, out)
+    nn.init.orthogonal_(final.weight, gain=out_gain)
+    nn.init.zeros_(final.bias)
+    return nn.Sequential(*layers, final)
+
+
+@dataclass
+class MazeAgent:
+    """The pieces of the maze student.
+
+    Attributes:
+        actor: ``ProbabilisticActor`` writing ``logits``, ``action`` (and its log-prob).
+        critic: value operator writing ``state_value``.
+        lstm: the shared ``LSTMModule`` (for primers and recurrent mode).
+        operator: the ``ActorValueOperator`` holding all parameters.
+    """
+
+    actor: ProbabilisticActor
+    critic: TensorDictModule
+    lstm: LSTMModule
+    operator: ActorValueOperator
+
+    def primer(self):
+        """The env transform that adds the LSTM's hidden states to resets."""
+        return self.lstm.make_tensordict_primer()
+
+
+def make_maze_agent(cfg: MazeAgentConfig | None = None, device: torch.device | str = "cpu") -> MazeAgent:
+    """Build the maze actor-critic.
+
+    Use it with ``TransformedEnv(env, Compose(InitTracker(), agent.primer()))``.
+    """
+    cfg = cfg or MazeAgentConfig()
+    encoder = TensorDictModule(MazeEncoder(cfg), in_keys=["image", "direction"], out_keys=["embed"])
+    lstm = LSTMModule(input_size=cfg.embed_size, hidden_size=cfg.hidden_size, in_key="embed", out_key="features")
+    for name, param in lstm.lstm.named_parameters():
+        if "weight" in name:
+            nn.init.orthogonal_(param)
+        else:
+            nn.init.zeros_(param)
+    common = TensorDictSequential(encoder, lstm)
+    policy = TensorDictModule(_head(cfg.hidden_size, cfg.heads, cfg.num_actions, 0.01),
+                              in_keys=["features"], out_keys=["logits"])
+    value = ValueOperator(_head(cfg.hidden_size, cfg.heads, 1, 1.0), in_keys=["features"])
+    operator = ActorValueOperator(common, policy, value).to(device)
+    actor = ProbabilisticActor(operator.get_policy_operator(), in_keys=["logits"], out_keys=["action"],
+                               distribution_class=torch.distributions.Categorical, return_log_prob=True)
+    return MazeAgent(actor=actor, critic=operator.get_value_operator(), lstm=lstm, operator=operator)
+
