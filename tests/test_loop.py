@@ -1,0 +1,87 @@
+"""The UED loop: each algorithm does what it says (tiny sizes: 4 envs, T = 16)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from torchrl.envs import Compose, InitTracker, TransformedEnv
+
+from traced_rl.agents import MazeAgentConfig, make_maze_agent
+from traced_rl.agents.ppo import PPO, PPOConfig
+from traced_rl.curriculum import LevelBuffer
+from traced_rl.curriculum.loop import ALGORITHMS, UEDLoop
+from traced_rl.envs.maze import ClutterGenerator, EmptyRoomGenerator, MazeEditor, MazeEnv
+from traced_rl.scoring import ImageTransitionModel, RegretScore, TransitionPredictionLoss
+
+
+def make_loop(algo: str, preset: str = "paper", seed: int = 0) -> UEDLoop:
+    torch.manual_seed(seed)
+    spec = ALGORITHMS[algo]
+    agent = make_maze_agent(MazeAgentConfig(hidden_size=32, heads=(16,)))
+    env = TransformedEnv(MazeEnv(4, 9, max_steps=12, seed=seed), Compose(InitTracker(), agent.primer()))
+    gen = ClutterGenerator(9, max_walls=10, seed=seed + 1) if spec.generator == "clutter" \
+        else EmptyRoomGenerator(9, seed=seed + 1)
+    buf = LevelBuffer(capacity=8, beta=spec.beta, preset=preset, seed=seed + 2) if spec.buffer else None
+    atpl = TransitionPredictionLoss(ImageTransitionModel()) if spec.alpha else None
+    return UEDLoop(env, agent.actor, PPO(agent.actor, agent.critic, PPOConfig(epochs=1)), algo=algo,
+                   generator=gen, editor=MazeEditor(seed=seed + 3) if spec.editor else None, buffer=buf,
+                   regret=RegretScore("pvl", atpl, alpha=spec.alpha), rollout_length=16, num_parents=2)
+
+
+def run(loop: UEDLoop, cycles: int = 8) -> list[dict]:
+    return [loop.cycle() for _ in range(cycles)]
+
+
+def test_dr_trains_on_every_batch_and_has_no_buffer():
+    loop = make_loop("dr")
+    metrics = run(loop)
+    assert loop.buffer is None and loop.ppo.num_updates == 8
+    assert not any(k.startswith("level_buffer/") for k in metrics[-1])
+    assert metrics[-1]["loop/env_steps"] == 8 * 4 * 16
+
+
+@pytest.mark.parametrize("algo", ["plr", "accel", "accel_atpl", "traced_no_atpl", "traced"])
+def test_no_gradient_step_on_new_level_cycles(algo):
+    loop = make_loop(algo)
+    run(loop)
+    c = loop.counters
+    assert c.new_cycles > 0 and c.replay_cycles > 0
+    assert loop.ppo.num_updates == c.replay_cycles  # PLR⊥: only replay cycles step the optimizer
+    assert loop.buffer.counters["inserted"] > 0 and len(loop.buffer) > 0
+
+
+def test_plr_never_edits_and_accel_edits():
+    plr, accel = make_loop("plr"), make_loop("accel")
+    run(plr)
+    run(accel)
+    assert plr.counters.edit_cycles == 0 and plr.buffer.counters["replaced"] == 0
+    assert accel.counters.edit_cycles == accel.counters.replay_cycles > 0
+    assert accel.buffer.counters["replaced"] > 0  # paper preset: children replace parents
+    # edits add walls to the empty rooms ACCEL starts from
+    assert float(accel.buffer.sampler.extras["num_blocks"].max()) > 0
+
+
+def test_traced_has_nonzero_colearnability_and_trains_the_transition_model():
+    loop = make_loop("traced")
+    metrics = run(loop, 10)
+    cl = [m["colearnability/cl"] for m in metrics if "colearnability/cl" in m]
+    assert cl and any(v != 0 for v in cl)
+    assert loop.regret.transition.last_train_loss is not None
+    assert metrics[-1]["level_buffer/co_learnability_mean"] != 0 or any(
+        float(v) != 0 for v in loop.buffer.sampler.co_learnability)
+
+
+def test_reference_preset_children_compete_and_selection_uses_env_statistics():
+    loop = make_loop("accel", preset="reference")
+    run(loop, 10)
+    assert loop.buffer.counters["replaced"] == 0  # children go through insert_batch
+    assert loop.counters.edit_cycles > 0
+
+
+def test_mismatched_algorithm_and_components_fail_fast():
+    loop = make_loop("traced")
+    with pytest.raises(ValueError, match="unknown algo 'ppo'"):
+        UEDLoop(loop.env, loop.actor, loop.ppo, algo="ppo", generator=loop.generator, regret=loop.regret)
+    with pytest.raises(ValueError, match="alpha"):
+        UEDLoop(loop.env, loop.actor, loop.ppo, algo="traced", generator=loop.generator, editor=loop.editor,
+                buffer=loop.buffer, regret=RegretScore("pvl", alpha=0.0))

@@ -1,0 +1,216 @@
+"""One UED loop for DR, PLR⊥, ACCEL, ACCEL+ATPL, TRACED−ATPL and TRACED (spec §3.1).
+
+Algorithms are configurations of the same cycle, not code paths:
+
+| algo | new levels | buffer | editor | α (ATPL) | β (CL) | gradient on new levels |
+|---|---|---|---|---|---|---|
+| ``dr`` | clutter | – | – | 0 | 0 | yes |
+| ``plr`` | clutter | yes | – | 0 | 0 | no (PLR⊥) |
+| ``accel`` | empty rooms | yes | yes | 0 | 0 | no |
+| ``accel_atpl`` | empty rooms | yes | yes | 1 | 0 | no |
+| ``traced_no_atpl`` | empty rooms | yes | yes | 0 | 1 | no |
+| ``traced`` | empty rooms | yes | yes | 1 | 1 | no |
+
+A cycle: the teacher decides (new levels | replay). New levels: generate ``num_envs``
+levels, roll out without a gradient step, score, offer them to the buffer. Replay: draw
+levels by Task Priority, roll out, PPO update (the scores are computed meanwhile), update
+the buffer's scores, Co-Learnability, then (ACCEL family) edit the selected levels, roll
+out the children without gradient, score them and put them in the buffer (replacing their
+parents, or competing like new levels: the buffer config's ``children`` switch).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDictBase
+
+from traced_rl.agents.ppo import PPO
+from traced_rl.curriculum.buffer import LevelBuffer
+from traced_rl.curriculum.editing import reference_edit_statistic, select_for_editing
+from traced_rl.scoring.episodes import find_episodes
+from traced_rl.scoring.regret import RegretScore
+
+__all__ = ["ALGORITHMS", "AlgorithmSpec", "UEDLoop"]
+
+
+@dataclass(frozen=True)
+class AlgorithmSpec:
+    generator: str  # "clutter" | "empty"
+    buffer: bool
+    editor: bool
+    alpha: float
+    beta: float
+
+
+ALGORITHMS: dict[str, AlgorithmSpec] = {
+    "dr": AlgorithmSpec("clutter", buffer=False, editor=False, alpha=0.0, beta=0.0),
+    "plr": AlgorithmSpec("clutter", buffer=True, editor=False, alpha=0.0, beta=0.0),
+    "accel": AlgorithmSpec("empty", buffer=True, editor=True, alpha=0.0, beta=0.0),
+    "accel_atpl": AlgorithmSpec("empty", buffer=True, editor=True, alpha=1.0, beta=0.0),
+    "traced_no_atpl": AlgorithmSpec("empty", buffer=True, editor=True, alpha=0.0, beta=1.0),
+    "traced": AlgorithmSpec("empty", buffer=True, editor=True, alpha=1.0, beta=1.0),
+}
+
+_FRESH_ID_BASE = 1 << 40  # ids of levels not (yet) in the buffer, far from the buffer's own
+
+
+@dataclass
+class LoopCounters:
+    cycles: int = 0
+    new_cycles: int = 0
+    replay_cycles: int = 0
+    edit_cycles: int = 0
+    env_steps: int = 0
+
+
+class UEDLoop:
+    """The curriculum cycle around a student.
+
+    Args:
+        env: a batched level env (``reset(levels=, level_ids=)``) wrapped with ``InitTracker``
+            and the student's recurrent-state primer.
+        actor: the student's policy (a TorchRL ``ProbabilisticActor``).
+        ppo: the :class:`~traced_rl.agents.ppo.PPO` of the student.
+        algo: a key of :data:`ALGORITHMS`.
+        generator: new levels, ``sample(n)``; editor: ``mutate(levels)`` (ACCEL family).
+        buffer: the :class:`LevelBuffer` (not used by ``dr``).
+        regret: the :class:`RegretScore` (its ``alpha`` must match the algorithm's).
+        rollout_length: T.
+        num_parents: levels edited per replay cycle (4 in the paper).
+    """
+
+    def __init__(self, env, actor, ppo: PPO, *, algo: str, generator, editor=None,
+                 buffer: LevelBuffer | None = None, regret: RegretScore, rollout_length: int = 256,
+                 num_parents: int = 4):
+        if algo not in ALGORITHMS:
+            raise ValueError(f"unknown algo {algo!r}; choose from {sorted(ALGORITHMS)}")
+        self.spec = spec = ALGORITHMS[algo]
+        self.algo = algo
+        if spec.buffer and buffer is None:
+            raise ValueError(f"algo {algo!r} needs a level buffer")
+        if spec.editor and editor is None:
+            raise ValueError(f"algo {algo!r} needs a level editor")
+        if (regret.alpha != 0) != (spec.alpha != 0):
+            raise ValueError(f"algo {algo!r} has alpha={spec.alpha}, the RegretScore has alpha={regret.alpha}")
+        if buffer is not None and (buffer.config.beta != 0) != (spec.beta != 0):
+            raise ValueError(f"algo {algo!r} has beta={spec.beta}, the buffer has beta={buffer.config.beta}")
+        self.env, self.actor, self.ppo = env, actor, ppo
+        self.generator, self.editor, self.buffer, self.regret = generator, editor, buffer, regret
+        self.rollout_length, self.num_parents = rollout_length, num_parents
+        self.num_envs = env.batch_size[0]
+        if spec.editor and self.num_envs % num_parents:
+            raise ValueError(f"num_envs ({self.num_envs}) must be a multiple of num_parents ({num_parents})")
+        self.counters = LoopCounters()
+
+    # ------------------------------------------------------------------ pieces
+    def rollout(self, levels, level_ids: torch.Tensor) -> TensorDictBase:
+        """``[num_envs, T]`` batch of the actor on ``levels`` (done slots replay their level)."""
+        td = self.env.reset(levels=levels, level_ids=level_ids)
+        with torch.no_grad():
+            batch = self.env.rollout(self.rollout_length, self.actor, tensordict=td,
+                                     break_when_any_done=False, auto_reset=False)
+        self.counters.env_steps += batch.numel()
+        return batch
+
+    def _fresh_ids(self) -> torch.Tensor:
+        return _FRESH_ID_BASE + torch.arange(self.num_envs)
+
+    def _scored_rows(self, scores: TensorDictBase) -> torch.Tensor:
+        return scores["level_id"] - _FRESH_ID_BASE  # env row of each scored fresh level
+
+    # ------------------------------------------------------------------ cycle
+    def cycle(self) -> dict[str, float]:
+        """One teacher decision and what follows; returns the cycle's metrics."""
+        self.counters.cycles += 1
+        metrics: dict[str, float] = {}
+        if not self.spec.buffer:  # DR: train on every new batch
+            batch = self.rollout(self.generator.sample(self.num_envs), self._fresh_ids())
+            self.ppo.advantages(batch)
+            metrics.update({f"train/{k}": v for k, v in self.ppo.update(batch).items()})
+            self.counters.new_cycles += 1
+        elif self.buffer.sample_replay_decision():
+            metrics.update(self._replay_cycle())
+        else:
+            metrics.update(self._new_levels_cycle())
+        metrics.update({f"loop/{k}": float(v) for k, v in vars(self.counters).items()})
+        metrics["loop/ppo_updates"] = float(self.ppo.num_updates)
+        if self.buffer is not None:
+            metrics.update({f"level_buffer/{k}": v for k, v in self.buffer.stats().items()})
+        return metrics
+
+    def _new_levels_cycle(self) -> dict[str, float]:
+        levels = self.generator.sample(self.num_envs)
+        batch = self.rollout(levels, self._fresh_ids())
+        self.ppo.advantages(batch)  # no gradient step on new levels (PLR⊥)
+        scores = self.regret(batch, rollout_kind="new")
+        rows = self._scored_rows(scores)
+        slots = self.buffer.insert_batch(levels[rows], scores["score"], self._extras(scores), kind="new")
+        self.counters.new_cycles += 1
+        return {"teacher/new_levels": float(rows.numel()), "teacher/inserted": float((slots >= 0).sum())}
+
+    def _replay_cycle(self) -> dict[str, float]:
+        buf = self.buffer
+        idx, levels = buf.sample_replay_levels(self.num_envs)
+        batch = self.rollout(levels, buf.level_ids(idx))
+        self.ppo.advantages(batch)
+        pending = self.regret.submit(batch, rollout_kind="replay")  # overlaps the update
+        metrics = {f"train/{k}": v for k, v in self.ppo.update(batch, step=True).items()}
+        scores = pending.result()
+        slots = buf.slots_of(scores["level_id"])
+        keep = slots >= 0
+        buf.update_batch(slots[keep], scores["score"][keep],
+                         {k: v[keep] for k, v in self._extras(scores).items()})
+        metrics.update({f"colearnability/{k}": v for k, v in buf.end_replay_cycle().items()})
+        self.counters.replay_cycles += 1
+        if self.spec.editor:
+            metrics.update(self._edit(idx, batch, slots[keep], scores["score"][keep]))
+        return metrics
+
+    def _edit(self, idx: torch.Tensor, batch: TensorDictBase, scored_slots: torch.Tensor,
+              scored: torch.Tensor) -> dict[str, float]:
+        buf = self.buffer
+        if buf.config.edit_selection == "paper":  # the n smallest regrets among the replayed levels
+            parents = select_for_editing(scored_slots, scored, self.num_parents)
+        else:  # per env: mean return − clipped value error, attributed to the env's first level
+            parents = select_for_editing(idx, reference_edit_statistic(*self._rollout_stats(batch)),
+                                         self.num_parents, unique=False)
+        if parents.numel() == 0:
+            return {}
+        k = parents.numel()
+        reps = -(-self.num_envs // k)  # env slots per parent
+        if buf.config.children == "replace":
+            # one child per parent, each evaluated on `reps` env slots, then put in its parent's slot
+            children = self.editor.mutate(buf.levels(parents))
+            env_child = torch.arange(self.num_envs) // reps
+            cbatch = self.rollout(children[env_child], _FRESH_ID_BASE + env_child)
+        else:
+            # every env slot gets its own child of a parent copy; children compete like new levels
+            children = self.editor.mutate(buf.levels(parents.repeat_interleave(reps)[: self.num_envs]))
+            cbatch = self.rollout(children, self._fresh_ids())
+        self.ppo.advantages(cbatch)
+        cscores = self.regret(cbatch, rollout_kind="edit")
+        which = self._scored_rows(cscores)  # child index (replace) or env row (compete)
+        if buf.config.children == "replace":
+            placed = buf.replace_batch(parents[which], children[which], cscores["score"], self._extras(cscores))
+        else:
+            placed = buf.insert_batch(children[which], cscores["score"], self._extras(cscores), kind="edit")
+        self.counters.edit_cycles += 1
+        return {"teacher/children": float(which.numel()), "teacher/children_placed": float((placed >= 0).sum())}
+
+    @staticmethod
+    def _extras(scores: TensorDictBase) -> dict[str, torch.Tensor]:
+        return {"max_return": scores["max_return"]} if "max_return" in scores.keys() else {}
+
+    @staticmethod
+    def _rollout_stats(batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per env row: mean return of its complete episodes (0 if none) and mean |R − V|
+        over the rollout (spec §3.1)."""
+        ep = find_episodes(batch)
+        returns = ep.sum(batch["next", "reward"].squeeze(-1))
+        n = batch.shape[0]
+        total = torch.zeros(n).index_add_(0, ep.row, torch.where(ep.complete, returns, 0.0))
+        count = torch.zeros(n).index_add_(0, ep.row, ep.complete.float())
+        value_error = (batch["value_target"] - batch["state_value"]).abs().squeeze(-1).mean(1)
+        return total / count.clamp_min(1), value_error
