@@ -1,0 +1,38 @@
+"""Zero-shot evaluation on held-out mazes."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from traced_rl.agents import MazeAgentConfig, make_maze_agent
+from traced_rl.envs.maze import get_maze
+from traced_rl.eval import evaluate_suite, first_episode_stats
+
+
+def test_first_episode_stats_hand_built():
+    done = torch.tensor([[0, 0, 1, 0, 1], [0, 0, 0, 0, 0], [1, 0, 0, 0, 0]], dtype=torch.bool)
+    reward = torch.tensor([[0, 0, 0.7, 0, 0.9], [0, 0, 0, 0, 0], [0.2, 0, 0, 0, 0]])
+    batch = TensorDict({("next", "done"): done.unsqueeze(-1), ("next", "reward"): reward.unsqueeze(-1)}, [3, 5])
+    stats = first_episode_stats(batch)
+    assert stats["return"].tolist() == pytest.approx([0.7, 0.0, 0.2])
+    assert stats["length"].tolist() == [3.0, 5.0, 1.0]
+    assert stats["ended"].tolist() == [True, False, True]
+
+
+def test_evaluate_suite_keys_ranges_and_leaves_the_rng_alone():
+    agent = make_maze_agent(MazeAgentConfig(hidden_size=16, heads=(8,)))
+    suite = {"SimpleCrossing": get_maze("SimpleCrossing"), "FourRooms": get_maze("FourRooms")}
+    state = torch.get_rng_state()
+    out = evaluate_suite(agent.actor, suite, episodes=3, env_transforms=lambda: [agent.primer()])
+    assert torch.equal(state, torch.get_rng_state())
+    assert set(out) == {f"{m}/{k}" for m in [*suite, "mean"] for k in ("solved_rate", "mean_return", "mean_length")}
+    for key, value in out.items():
+        if key.endswith("solved_rate"):
+            assert 0.0 <= value <= 1.0
+    assert out["FourRooms/mean_length"] <= 100  # FourRooms' episode limit
+    again = evaluate_suite(agent.actor, suite, episodes=3, env_transforms=lambda: [agent.primer()])
+    assert again == out  # deterministic given the seed
+    with pytest.raises(ValueError, match="episodes"):
+        evaluate_suite(agent.actor, suite, episodes=0)
