@@ -374,3 +374,19 @@ def test_dedup_within_one_batch():
     out = buf.insert_batch(both, torch.tensor([1.0, 2.0, 3.0]))
     assert out.tolist() == [0, 1, 0] and len(buf) == 2
     assert buf.sampler.difficulty[0] == 3.0
+
+
+def test_levels_keep_their_type_after_a_checkpoint_round_trip(tmp_path):
+    from traced_rl.envs.maze import MazeLevel
+
+    buf = buffer([1.0, 2.0])
+    other = LevelBuffer(capacity=2, temperature=1.0, staleness_coef=0.0, seed=0)
+    other.load_state_dict(buf.state_dict())
+    _, lv = other.sample_replay_levels(2)
+    assert isinstance(lv, MazeLevel) and isinstance(other.levels(torch.tensor([0])), MazeLevel)
+    buf.dumps(tmp_path / "b")
+    third = LevelBuffer(capacity=2, temperature=1.0, staleness_coef=0.0, seed=0)
+    third.loads(tmp_path / "b")
+    assert isinstance(third.sample_replay_levels(1)[1], MazeLevel)
+    with pytest.raises(ValueError, match="holds MazeLevel levels"):
+        buf.insert_batch(levels(1).to_tensordict(), torch.tensor([1.0]))

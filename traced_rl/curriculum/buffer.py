@@ -80,6 +80,7 @@ class LevelBuffer:
         self._hash = torch.zeros(config.capacity, dtype=torch.int64)
         self._hash_weights: torch.Tensor | None = None
         self._slots_by_hash: dict[int, set[int]] = {}  # fingerprint -> slots holding it
+        self._level_type: type | None = None  # the tensorclass of the levels, restored on reads
         self._next_id = 0
         self.counters = {"inserted": 0, "rejected": 0, "duplicates": 0, "evicted": 0, "replaced": 0,
                          "updated": 0, "replay_decisions": 0, "replays": 0}
@@ -113,7 +114,13 @@ class LevelBuffer:
         if indices.numel() and not bool(self.sampler.valid[indices].all()):
             bad = indices[~self.sampler.valid[indices]].tolist()
             raise IndexError(f"slots {bad} of the level buffer are empty")
-        return self._rb[indices]
+        return self._wrap(self._rb[indices])
+
+    def _wrap(self, data):
+        """Storage reads after a checkpoint load are plain tensordicts: give back the level type."""
+        if self._level_type is not None and not isinstance(data, self._level_type):
+            return self._level_type.from_tensordict(data)
+        return data
 
     def level_weights(self) -> torch.Tensor:
         """Replay probability of every slot, ``float[N]`` (0 for empty slots)."""
@@ -142,7 +149,7 @@ class LevelBuffer:
         if n <= 0:
             raise ValueError(f"n must be positive, got {n}")
         indices, _ = self.sampler.sample(None, n)
-        return indices, self._rb[indices]
+        return indices, self._wrap(self._rb[indices])
 
     # ------------------------------------------------------------------ writes
     def _level_hash(self, levels: TensorDictBase) -> torch.Tensor:
@@ -229,6 +236,7 @@ class LevelBuffer:
             ``int64[B]`` slot of each level, −1 where rejected.
         """
         scores, extras, n = self._check_batch(levels, scores, extras)
+        self._remember_type(levels)
         hashes = self._level_hash(levels)
         metrics = self.level_metrics(levels) if self.level_metrics is not None else {}
         out = [-1] * n
@@ -310,6 +318,7 @@ class LevelBuffer:
         if indices.unique().numel() != n:
             raise ValueError(f"parent slots must be distinct, got {indices.tolist()}")
         self._check_slots(indices)
+        self._remember_type(levels)
         hashes = self._level_hash(levels)
         metrics = self.level_metrics(levels) if self.level_metrics is not None else {}
         s = self.sampler
@@ -360,6 +369,12 @@ class LevelBuffer:
         return self.colearn.end_cycle(self.sampler, self.slots_of)
 
     # ------------------------------------------------------------------ checks
+    def _remember_type(self, levels) -> None:
+        if self._level_type is None and hasattr(type(levels), "from_tensordict"):
+            self._level_type = type(levels)
+        elif self._level_type is not None and not isinstance(levels, self._level_type):
+            raise ValueError(f"this buffer holds {self._level_type.__name__} levels, got {type(levels).__name__}")
+
     def _check_batch(self, levels, scores, extras, n: int | None = None):
         if levels is not None:
             if getattr(levels, "batch_dims", 1) != 1:
@@ -411,7 +426,7 @@ class LevelBuffer:
     def _extra_state(self) -> dict[str, Any]:
         return {"config": self.config.to_dict(), "colearn": self.colearn.state_dict(),
                 "ids": self._ids.clone(), "hash": self._hash.clone(), "next_id": self._next_id,
-                "rng": self.rng.get_state(), "counters": dict(self.counters)}
+                "rng": self.rng.get_state(), "counters": dict(self.counters), "level_type": self._level_type}
 
     def _check_config(self, saved: dict[str, Any], source: str) -> None:
         mine = self.config.to_dict()
@@ -428,6 +443,7 @@ class LevelBuffer:
         self._next_id = int(extra["next_id"])
         self.rng.set_state(extra["rng"])
         self.counters = dict(extra["counters"])
+        self._level_type = extra.get("level_type")
 
     def state_dict(self) -> dict[str, Any]:
         return {**self._extra_state(), "storage": self._rb.storage.state_dict(),

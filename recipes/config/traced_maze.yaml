@@ -1,0 +1,76 @@
+# TRACED and its baselines on the maze: the paper's hyperparameters are the defaults.
+# python recipes/traced_maze.py algo=accel updates=200 seed=3
+algo: traced          # dr | plr | accel | accel_atpl | traced_no_atpl | traced
+preset: paper         # paper | reference (level buffer switches, docs/curriculum.md)
+updates: 10000        # PPO updates (replay cycles; DR: every cycle)
+seed: 0
+device: cpu
+threads: 1            # torch intra-op threads; 1 is fastest on 2-core machines
+resume: null          # a run dir to continue
+
+env:
+  size: 15
+  max_steps: 250
+  view_size: 5
+  max_walls: 60       # DR / PLR new levels: U{0..max_walls-1} walls
+  num_edits: 5        # ACCEL editor
+
+collector:
+  num_envs: 16
+  rollout_length: 256
+
+agent:
+  hidden_size: 256
+  heads: [32, 32]     # the official code: [32]
+
+loss:
+  gamma: 0.995
+  lmbda: 0.95
+  epochs: 5
+  minibatches: 1
+  clip_epsilon: 0.2
+  clip_value: 0.2
+  value_coef: 0.5
+  entropy_coef: 0.0
+
+optim:
+  lr: 1.0e-4
+  adam_eps: 1.0e-5
+  max_grad_norm: 0.5
+
+level_buffer:
+  capacity: 4000
+  temperature: 0.3
+  staleness_coef: 0.3
+  replay_prob: 0.8
+  min_fill: 0.5
+  num_parents: 4
+
+scores:
+  value_score: pvl    # pvl | maxmc | value_l1 | entropy
+  alpha: 1.0          # ATPL weight (used by accel_atpl and traced)
+  beta: 1.0           # Co-Learnability weight (used by traced_no_atpl and traced)
+  reduction: mean     # mean | episode_sum (the official code)
+  atpl_background: process   # false | thread | process
+  atpl_bfloat16: false
+
+eval:
+  interval: 250       # PPO updates between evaluations; 0 = off
+  episodes: 10
+  suite: minigrid
+  deterministic: false
+
+logger:
+  backend: csv        # wandb | csv | none
+  mode: offline       # wandb: offline | online
+  project: traced-rl
+
+checkpoint:
+  interval: 1000      # PPO updates between checkpoints; 0 = only at the end
+
+hydra:
+  job:
+    chdir: false
+  run:
+    dir: runs/${algo}_seed${seed}_${now:%Y%m%d-%H%M%S}
+  output_subdir: hydra

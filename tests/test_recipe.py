@@ -1,0 +1,62 @@
+"""recipes/traced_maze.py end to end (tiny sizes): runs, resumes bit for bit, rejects bad configs."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "traced_maze.py"
+TINY = ["collector.num_envs=4", "collector.rollout_length=16", "level_buffer.capacity=8", "env.size=9",
+        "env.max_steps=12", "env.max_walls=10", "agent.hidden_size=32", "agent.heads=[16]", "loss.epochs=1",
+        "level_buffer.num_parents=2", "eval.interval=0", "logger.backend=none", "scores.atpl_background=false",
+        "checkpoint.interval=0"]
+
+
+def recipe(*overrides: str, check: bool = True) -> subprocess.CompletedProcess:
+    out = subprocess.run([sys.executable, str(RECIPE), *TINY, *overrides], capture_output=True, text=True,
+                         timeout=300)
+    if check and out.returncode != 0:
+        raise AssertionError(out.stderr[-3000:])
+    return out
+
+
+def params(run_dir: Path) -> dict[str, torch.Tensor]:
+    return torch.load(run_dir / "checkpoint.pt", weights_only=False)["state"]["agent"]
+
+
+def test_six_updates_equal_three_plus_resume_plus_three(tmp_path):
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    recipe("algo=traced", "updates=6", f"hydra.run.dir={straight}")
+    recipe("algo=traced", "updates=3", f"hydra.run.dir={split}")
+    first = torch.load(split / "checkpoint.pt", weights_only=False)["state"]
+    assert first["ppo"]["num_updates"] == 3
+    recipe("algo=traced", "updates=6", f"resume={split}", f"hydra.run.dir={split}")
+    a, b = params(straight), params(split)
+    assert a.keys() == b.keys()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    sa = torch.load(straight / "checkpoint.pt", weights_only=False)["state"]
+    sb = torch.load(split / "checkpoint.pt", weights_only=False)["state"]
+    assert sa["loop"] == sb["loop"]
+    assert torch.equal(sa["buffer"]["sampler"]["difficulty"], sb["buffer"]["sampler"]["difficulty"])
+
+
+def test_resume_from_another_config_is_refused(tmp_path):
+    run = tmp_path / "run"
+    recipe("algo=accel", "updates=2", f"hydra.run.dir={run}")
+    out = recipe("algo=accel", "updates=4", "level_buffer.temperature=0.5", f"resume={run}",
+                 f"hydra.run.dir={run}", check=False)
+    assert out.returncode != 0
+    assert "mismatched keys: ['level_buffer.temperature']" in out.stderr
+
+
+@pytest.mark.parametrize("override,message", [("nosuchkey=1", "nosuchkey"), ("env.sizee=9", "sizee"),
+                                              ("algo=ppo", "algo must be one of")])
+def test_bad_config_fails_before_any_work(override, message, tmp_path):
+    out = recipe(override, "updates=2", f"hydra.run.dir={tmp_path / 'bad'}", check=False)
+    assert out.returncode != 0
+    assert message in out.stderr
+    assert not (tmp_path / "bad" / "checkpoint.pt").exists()

@@ -1,0 +1,1 @@
+"""Factories, checkpoints and logging for the training recipes."""
