@@ -23,7 +23,7 @@ def test_readme_first_lines_are_the_setup_commands():
     head = "\n".join(lines[:8])
     assert 'pip install -e ".[dev]"' in head
     assert "pytest -q" in head
-    assert "python -m traced_rl.envs.maze.render --suite minigrid --out levels.png" in head
+    assert "python recipes/traced_maze.py updates=20" in head
 
 
 def test_scores_doc_snippet_runs_in_a_plain_torchrl_pipeline(capsys):
