@@ -1,0 +1,65 @@
+"""Seconds per PPO update of the maze recipe (paper config), ACCEL vs TRACED, same run.
+
+The buffer is pre-filled with random-scored new levels, so the timing is the steady state
+of the curriculum (replay + PPO update + children, and the exploration cycles between
+updates) rather than the warm-up, which has no PPO updates at all. Env steps/s counts every
+student step (replay, children and exploration rollouts).
+
+    python benchmarks/train_speed.py [--updates 20] [--algos accel traced] [--threads 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+
+from traced_rl.train.maze import build_maze_run
+
+CONFIG = Path(__file__).resolve().parents[1] / "recipes" / "config" / "traced_maze.yaml"
+
+
+def seconds_per_update(algo: str, updates: int, warmup: int, overrides: dict) -> tuple[float, float]:
+    cfg = OmegaConf.to_container(OmegaConf.load(CONFIG), resolve=False)
+    cfg.pop("hydra")
+    cfg.update(algo=algo, **overrides)
+    run = build_maze_run(cfg)
+    buf = run.buffer
+    gen = torch.Generator().manual_seed(0)
+    buf.insert_batch(run.generator.sample(buf.capacity), torch.rand(buf.capacity, generator=gen))
+    while run.ppo.num_updates < warmup:
+        run.loop.cycle()
+    steps0, start, done0 = run.loop.counters.env_steps, time.perf_counter(), run.ppo.num_updates
+    while run.ppo.num_updates < done0 + updates:
+        run.loop.cycle()
+    elapsed = time.perf_counter() - start
+    sps = (run.loop.counters.env_steps - steps0) / elapsed
+    run.close()
+    return elapsed / updates, sps
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--updates", type=int, default=20)
+    parser.add_argument("--warmup", type=int, default=2)
+    parser.add_argument("--algos", nargs="+", default=["accel", "traced"])
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    print(f"machine: {platform.machine()}, {torch.get_num_threads()} thread(s), torch {torch.__version__}; "
+          f"paper maze config (16 envs x 256 steps), {args.updates} timed PPO updates after {args.warmup}")
+    print("| algo | s per PPO update | env steps/s |")
+    print("|---|---:|---:|")
+    base = None
+    for algo in args.algos:
+        spu, sps = seconds_per_update(algo, args.updates, args.warmup, {})
+        base = base or spu
+        print(f"| {algo} | {spu:.2f} ({spu / base:.2f}x) | {sps:,.0f} |")
+
+
+if __name__ == "__main__":
+    main()
