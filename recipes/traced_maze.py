@@ -5,7 +5,8 @@
     python recipes/traced_maze.py resume=runs/traced_seed0_20261213-120000
 
 Writes under the run dir (``hydra.run.dir``, default ``runs/<algo>_seed<seed>_<time>``):
-``metrics/`` (CSV) or ``wandb/`` (offline), ``checkpoint.pt`` and ``hydra/`` (the config).
+``metrics/`` (CSV) or ``wandb/`` (offline), ``checkpoint.pt``, ``hydra/`` (the config) and,
+with ``logger.image_interval``, ``levels/top_<update>.png`` (the highest-priority levels).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from traced_rl.eval import evaluate_suite
-from traced_rl.train.logging import make_logger
+from traced_rl.train.logging import log_top_levels, make_logger
 from traced_rl.train.maze import build_maze_run, load_checkpoint, load_run_state, save_checkpoint
 
 
@@ -60,6 +61,9 @@ def main(cfg: DictConfig) -> None:
             metrics["time/eval_s"] = time.perf_counter() - tic
         for name, value in metrics.items():
             logger.log_scalar(name, value, step=updates)
+        if cfg.logger.image_interval and run.buffer is not None and updates > before \
+                and updates % cfg.logger.image_interval == 0:
+            log_top_levels(run.buffer, run_dir / "levels" / f"top_{updates:06d}.png", logger, updates)
         if cfg.checkpoint.interval and updates > before and updates % cfg.checkpoint.interval == 0:
             save_checkpoint(ckpt, run, config)
         progress.update(updates - before)

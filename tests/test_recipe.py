@@ -60,3 +60,14 @@ def test_bad_config_fails_before_any_work(override, message, tmp_path):
     assert out.returncode != 0
     assert message in out.stderr
     assert not (tmp_path / "bad" / "checkpoint.pt").exists()
+
+
+def test_pictures_of_the_top_buffer_levels(tmp_path):
+    run = tmp_path / "img"
+    recipe("algo=accel", "updates=2", "logger.image_interval=1", f"hydra.run.dir={run}")
+    pictures = sorted((run / "levels").glob("top_*.png"))
+    assert [p.name for p in pictures] == ["top_000001.png", "top_000002.png"]
+    import imageio.v3 as iio
+
+    image = iio.imread(pictures[-1])
+    assert image.ndim == 3 and image.shape[0] > 50 and image.shape[1] > 50

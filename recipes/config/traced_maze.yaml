@@ -64,6 +64,7 @@ logger:
   backend: csv        # wandb | csv | none
   mode: offline       # wandb: offline | online
   project: traced-rl
+  image_interval: 0   # PPO updates between pictures of the 16 highest-priority buffer levels; 0 = off
 
 checkpoint:
   interval: 1000      # PPO updates between checkpoints; 0 = only at the end

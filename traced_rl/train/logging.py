@@ -5,7 +5,7 @@ from __future__ import annotations
 import warnings
 from pathlib import Path
 
-__all__ = ["make_logger", "NullLogger"]
+__all__ = ["make_logger", "NullLogger", "log_top_levels"]
 
 
 class NullLogger:
@@ -40,3 +40,30 @@ def make_logger(backend: str, run_dir: str | Path, *, mode: str = "offline", pro
         except Exception as err:  # noqa: BLE001 - any start-up failure falls back to CSV
             warnings.warn(f"W&B could not start ({err!r}); logging to CSV in {run_dir}", stacklevel=2)
     return CSVLogger(exp_name="metrics", log_dir=str(run_dir))
+
+
+def log_top_levels(buffer, path: str | Path, logger=None, step: int | None = None, n: int = 16) -> Path | None:
+    """Save a picture of the ``n`` highest-priority levels of a maze buffer (and log it to W&B).
+
+    Returns the PNG's path, or ``None`` (with a warning) when the ``viz`` extra is missing.
+    """
+    import torch
+
+    from traced_rl.envs.maze.render import save_level_grid
+
+    weights = buffer.level_weights()
+    k = min(n, int((weights > 0).sum()))
+    if k == 0:
+        return None
+    top = torch.topk(weights, k).indices
+    try:
+        path = save_level_grid(buffer.levels(top), path, ncols=4)
+    except ImportError as err:
+        warnings.warn(str(err), stacklevel=2)
+        return None
+    experiment = getattr(logger, "experiment", None)
+    if experiment is not None and hasattr(experiment, "log"):
+        import wandb
+
+        experiment.log({"level_buffer/top_levels": wandb.Image(str(path))}, step=step)
+    return Path(path)
