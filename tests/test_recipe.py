@@ -71,3 +71,30 @@ def test_pictures_of_the_top_buffer_levels(tmp_path):
 
     image = iio.imread(pictures[-1])
     assert image.ndim == 3 and image.shape[0] > 50 and image.shape[1] > 50
+
+
+def test_evaluation_does_not_disturb_training():
+    from omegaconf import OmegaConf
+
+    from traced_rl.envs.maze import get_maze
+    from traced_rl.eval import evaluate_suite
+    from traced_rl.train.maze import build_maze_run
+
+    base = OmegaConf.load(RECIPE.parent / "config" / "traced_maze.yaml")
+    base.merge_with(OmegaConf.from_dotlist([*TINY, "algo=traced"]))
+    cfg = OmegaConf.to_container(base, resolve=False)
+    cfg.pop("hydra")
+    suite = {"Maze": get_maze("Maze")}
+
+    def train(with_eval: bool):
+        run = build_maze_run(cfg)
+        while run.ppo.num_updates < 3:
+            run.loop.cycle()
+            if with_eval:
+                evaluate_suite(run.agent.actor, suite, episodes=2, env_transforms=lambda: [run.agent.primer()])
+        state = {k: v.clone() for k, v in run.agent.operator.state_dict().items()}
+        return state, run.buffer.sampler.difficulty.clone(), vars(run.loop.counters).copy()
+
+    plain, evaluated = train(False), train(True)
+    assert all(torch.equal(plain[0][k], evaluated[0][k]) for k in plain[0])
+    assert torch.equal(plain[1], evaluated[1]) and plain[2] == evaluated[2]
