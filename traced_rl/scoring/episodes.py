@@ -77,11 +77,6 @@ class Episodes:
         out = torch.zeros(self.num_segments, dtype=values.dtype, device=values.device)
         return out.index_add_(0, self.segment.reshape(-1), values.reshape(-1))
 
-    def max(self, values: torch.Tensor) -> torch.Tensor:
-        """Per-segment max of ``values`` (``[N, T]``), ``[S]``."""
-        out = torch.full((self.num_segments,), float("-inf"), dtype=values.dtype, device=values.device)
-        return out.scatter_reduce_(0, self.segment.reshape(-1), values.reshape(-1), "amax")
-
     def broadcast(self, per_segment: torch.Tensor) -> torch.Tensor:
         """Spread a per-segment value ``[S, ...]`` back to its steps, ``[N, T, ...]``."""
         return per_segment[self.segment]
