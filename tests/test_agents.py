@@ -10,6 +10,8 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from traced_rl.agents import MazeAgentConfig, make_maze_agent
+from traced_rl.agents.lstm import ResetLSTMModule, reset_lstm
+from traced_rl.agents.ppo import PPO, PPOConfig
 from traced_rl.envs.maze import ClutterGenerator, MazeEnv
 
 
@@ -87,3 +89,121 @@ def test_gae_and_clip_ppo_loss_give_finite_gradients_everywhere():
 def test_bad_agent_config(kwargs):
     with pytest.raises(ValueError):
         MazeAgentConfig(**kwargs)
+
+
+# ---------------------------------------------------------------------------- reset LSTM
+def _episode_by_episode(lstm, x, h0, c0, reset):
+    """Oracle: nn.LSTM stepped through every episode piece of every row on its own."""
+    reset = reset.clone()
+    reset[:, 0] = True
+    ys, cs, state = {}, {}, None
+    for b in range(x.shape[0]):
+        for t in range(x.shape[1]):
+            state = (h0[b, t][None, None], c0[b, t][None, None]) if reset[b, t] else state
+            out, state = lstm(x[b:b + 1, t:t + 1], state)
+            ys[b, t], cs[b, t] = out[0, 0], state[1][0, 0].detach()
+    def stack(d):
+        return torch.stack([torch.stack([d[b, t] for t in range(x.shape[1])]) for b in range(x.shape[0])])
+    return stack(ys), stack(cs)
+
+
+def test_reset_lstm_matches_nn_lstm_episode_by_episode_values_and_gradients():
+    torch.manual_seed(0)
+    lstm = torch.nn.LSTM(7, 16, batch_first=True).double()
+    x = torch.randn(5, 30, 7, dtype=torch.double, requires_grad=True)
+    reset = torch.rand(5, 30) < 0.15
+    reset[2] = False  # a row with one episode only
+    reset[3, 1:] = True  # a row of one-step episodes
+    h0, c0 = torch.randn(5, 30, 16, dtype=torch.double), torch.randn(5, 30, 16, dtype=torch.double)
+    y, c = reset_lstm(lstm, x, h0, c0, reset)
+    y_ref, c_ref = _episode_by_episode(lstm, x, h0, c0, reset)
+    assert torch.allclose(y, y_ref, atol=1e-12) and torch.allclose(c, c_ref, atol=1e-12)
+    weight = torch.randn_like(y)
+    params = [x, *lstm.parameters()]
+    grads = torch.autograd.grad((y * weight).sum(), params)
+    grads_ref = torch.autograd.grad((y_ref * weight).sum(), params)
+    for g, g_ref in zip(grads, grads_ref, strict=True):
+        assert torch.allclose(g, g_ref, atol=1e-10)
+
+
+def test_reset_lstm_module_agrees_with_torchrl_lstm_module_in_both_modes():
+    from tensordict import TensorDict
+    from torchrl.modules import LSTMModule
+
+    torch.manual_seed(0)
+    ours = ResetLSTMModule(input_size=7, hidden_size=16, in_key="x", out_key="y")
+    theirs = LSTMModule(input_size=7, hidden_size=16, in_key="x", out_key="y")
+    theirs.load_state_dict(ours.state_dict())
+    step = TensorDict({"x": torch.randn(5, 7), "recurrent_state_h": torch.randn(5, 1, 16),
+                       "recurrent_state_c": torch.randn(5, 1, 16),
+                       "is_init": torch.tensor([[True], [False], [False], [True], [False]])}, [5])
+    a, b = ours(step.clone()), theirs(step.clone())
+    for key in ("y", ("next", "recurrent_state_h"), ("next", "recurrent_state_c")):
+        assert torch.allclose(a[key], b[key], atol=1e-6)
+    seq = TensorDict({"x": torch.randn(3, 20, 7), "recurrent_state_h": torch.zeros(3, 20, 1, 16),
+                      "recurrent_state_c": torch.zeros(3, 20, 1, 16), "is_init": torch.rand(3, 20, 1) < 0.2}, [3, 20])
+    with set_recurrent_mode(True):
+        a, b = ours(seq.clone()), theirs(seq.clone())
+    assert torch.allclose(a["y"], b["y"], atol=1e-6)
+    with pytest.raises(ValueError, match="one-layer"):
+        ResetLSTMModule(input_size=7, hidden_size=16, num_layers=2, in_key="x", out_key="y")
+
+
+def test_shared_trunk_ppo_gives_the_same_gradients_as_separate_actor_and_critic():
+    agent = make_maze_agent(MazeAgentConfig(hidden_size=32, heads=(16,)))
+    batch = _rollout(agent)
+    separate = PPO(agent.actor, agent.critic, PPOConfig(epochs=1))
+    shared = PPO(agent.actor, agent.critic, PPOConfig(epochs=1), trunk=agent.trunk,
+                 heads=(agent.actor_head, agent.critic_head))
+    assert {id(p) for p in shared.params} == {id(p) for p in agent.operator.parameters()}
+    separate.advantages(batch)
+    grads = []
+    for ppo in (separate, shared):
+        mb = batch.clone()
+        with set_recurrent_mode(True):
+            if ppo.trunk is not None:
+                mb = ppo.trunk(mb)
+            out = ppo.loss(mb)
+        agent.operator.zero_grad(set_to_none=True)
+        (out["loss_objective"] + out["loss_critic"]).backward()
+        grads.append([p.grad.clone() for p in agent.operator.parameters()])
+    for g, g_ref in zip(*grads, strict=True):
+        assert torch.allclose(g, g_ref, atol=1e-6)
+    assert max(float(g.abs().max()) for g in grads[0]) > 1e-3  # not trivially zero
+    with pytest.raises(ValueError, match="both trunk and heads"):
+        PPO(agent.actor, agent.critic, trunk=agent.trunk)
+
+
+@pytest.mark.parametrize("shared", [False, True])
+def test_gae_bootstraps_from_the_state_after_each_step(shared):
+    # V(next_t) must be the value of the next observation from the state after step t; inside
+    # an episode that is the value the rollout itself gives step t+1.
+    agent = make_maze_agent(MazeAgentConfig(hidden_size=32, heads=(16,)))
+    batch = _rollout(agent)
+    assert int(batch["is_init"].sum()) > batch.shape[0]  # several episodes per row
+    extra = dict(trunk=agent.trunk, heads=(agent.actor_head, agent.critic_head)) if shared else {}
+    ppo = PPO(agent.actor, agent.critic, PPOConfig(), **extra)
+    with torch.no_grad():
+        rollout_values = agent.critic_head(batch.clone())["state_value"].squeeze(-1)
+        ppo.advantages(batch)
+        next_values = agent.critic(batch["next"].clone())["state_value"].squeeze(-1)
+    assert torch.allclose(batch["state_value"].squeeze(-1), rollout_values, atol=1e-6)
+    assert torch.allclose(batch["next", "state_value"].squeeze(-1), next_values, atol=1e-6)
+    goes_on = ~batch["next", "done"].squeeze(-1)[:, :-1]
+    assert torch.allclose(next_values[:, :-1][goes_on], rollout_values[:, 1:][goes_on], atol=1e-6)
+    # GAE's own bootstrap: advantage at the last step = r + γ V(next) − V (when not done)
+    g = ppo.cfg.gamma
+    last_adv = batch["advantage"][:, -1, 0]
+    expect = batch["next", "reward"][:, -1, 0] + g * next_values[:, -1] * (~batch["next", "terminated"][:, -1, 0]) \
+        - rollout_values[:, -1]
+    assert torch.allclose(last_adv, expect, atol=1e-5)
+
+
+def test_shared_trunk_advantages_equal_the_full_critic_ones():
+    agent = make_maze_agent(MazeAgentConfig(hidden_size=32, heads=(16,)))
+    batch = _rollout(agent)
+    generic = PPO(agent.actor, agent.critic, PPOConfig()).advantages(batch.clone())
+    shared = PPO(agent.actor, agent.critic, PPOConfig(), trunk=agent.trunk,
+                 heads=(agent.actor_head, agent.critic_head)).advantages(batch.clone())
+    for key in ("advantage", "value_target", "state_value"):
+        assert torch.allclose(shared[key], generic[key], atol=1e-5), key

@@ -30,6 +30,8 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.modules import ActorValueOperator, LSTMModule, ProbabilisticActor, ValueOperator
 
+from traced_rl.agents.lstm import ResetLSTMModule
+
 __all__ = ["MazeAgentConfig", "MazeEncoder", "MazeAgent", "make_maze_agent"]
 
 
@@ -101,12 +103,21 @@ class MazeAgent:
         critic: value operator writing ``state_value``.
         lstm: the shared ``LSTMModule`` (for primers and recurrent mode).
         operator: the ``ActorValueOperator`` holding all parameters.
+        actor_head, critic_head: the same heads without the trunk, reading ``features``
+            (for a PPO that runs the trunk once per minibatch: ``PPO(..., trunk=agent.trunk)``).
     """
 
     actor: ProbabilisticActor
     critic: TensorDictModule
     lstm: LSTMModule
     operator: ActorValueOperator
+    actor_head: ProbabilisticActor
+    critic_head: TensorDictModule
+
+    @property
+    def trunk(self) -> TensorDictModule:
+        """Encoder + LSTM, shared by actor and critic (``embed``, ``features``)."""
+        return self.operator.get_policy_operator().module[0]
 
     def primer(self):
         """The env transform that adds the LSTM's hidden states to resets."""
@@ -120,7 +131,7 @@ def make_maze_agent(cfg: MazeAgentConfig | None = None, device: torch.device | s
     """
     cfg = cfg or MazeAgentConfig()
     encoder = TensorDictModule(MazeEncoder(cfg), in_keys=["image", "direction"], out_keys=["embed"])
-    lstm = LSTMModule(input_size=cfg.embed_size, hidden_size=cfg.hidden_size, in_key="embed", out_key="features")
+    lstm = ResetLSTMModule(input_size=cfg.embed_size, hidden_size=cfg.hidden_size, in_key="embed", out_key="features")
     for name, param in lstm.lstm.named_parameters():
         if "weight" in name:
             nn.init.orthogonal_(param)
@@ -131,7 +142,11 @@ def make_maze_agent(cfg: MazeAgentConfig | None = None, device: torch.device | s
                               in_keys=["features"], out_keys=["logits"])
     value = ValueOperator(_head(cfg.hidden_size, cfg.heads, 1, 1.0), in_keys=["features"])
     operator = ActorValueOperator(common, policy, value).to(device)
-    actor = ProbabilisticActor(operator.get_policy_operator(), in_keys=["logits"], out_keys=["action"],
-                               distribution_class=torch.distributions.Categorical, return_log_prob=True)
-    return MazeAgent(actor=actor, critic=operator.get_value_operator(), lstm=lstm, operator=operator)
+    def categorical(module):
+        return ProbabilisticActor(module, in_keys=["logits"], out_keys=["action"],
+                                  distribution_class=torch.distributions.Categorical, return_log_prob=True)
+
+    return MazeAgent(actor=categorical(operator.get_policy_operator()), critic=operator.get_value_operator(),
+                     lstm=lstm, operator=operator, actor_head=categorical(operator.get_policy_head()),
+                     critic_head=operator.get_value_head())
 

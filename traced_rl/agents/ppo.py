@@ -3,8 +3,9 @@
 Paper maze defaults (spec §0, §7.3): γ 0.995, λ 0.95, 5 epochs of one minibatch of whole
 sequences, clip 0.2, value clipping 0.2, lr 1e-4, Adam ε 1e-5, grad-norm 0.5, value
 coefficient 0.5, entropy 0, advantages normalised over the batch. Recurrent students run
-in TorchRL's recurrent mode over ``[B, T]`` minibatches of whole rows, so GAE and the loss
-see the same hidden states as the rollout.
+in TorchRL's recurrent mode over ``[B, T]`` minibatches of whole rows for the loss (the
+hidden states are recomputed with the current parameters, as the official code does);
+GAE uses the hidden states stored by the rollout (see :meth:`PPO.advantages`).
 
 ``update(batch, step=False)`` computes everything but skips ``optimizer.step()`` (PLR⊥'s
 "no exploratory gradient updates"); :attr:`PPO.num_updates` counts the steps really taken.
@@ -55,21 +56,32 @@ class PPO:
 
     Args:
         actor: a TorchRL ``ProbabilisticActor``; critic: a value operator (``state_value``).
-        params: the parameters to optimise (default: actor's and critic's, deduplicated).
         cfg: :class:`PPOConfig`.
+        params: the parameters to optimise (default: actor's, critic's and the trunk's,
+            deduplicated).
+        trunk, heads: for an actor and critic that share a trunk (an encoder + LSTM): the
+            trunk module and ``(actor_head, critic_head)`` reading its output. The loss then
+            runs the trunk once per minibatch instead of once for the actor and once for the
+            critic (the gradients are the same). GAE still uses ``critic``.
     """
 
-    def __init__(self, actor, critic, cfg: PPOConfig | None = None, params=None):
+    def __init__(self, actor, critic, cfg: PPOConfig | None = None, params=None, *, trunk=None, heads=None):
         self.cfg = cfg = cfg or PPOConfig()
-        self.actor, self.critic = actor, critic
+        if (trunk is None) != (heads is None):
+            raise ValueError("pass both trunk and heads=(actor_head, critic_head), or neither")
+        self.actor, self.critic, self.trunk = actor, critic, trunk
         self.gae = GAE(gamma=cfg.gamma, lmbda=cfg.lmbda, value_network=critic, deactivate_vmap=True)
-        self.loss = ClipPPOLoss(actor, critic, clip_epsilon=cfg.clip_epsilon, clip_value=cfg.clip_value,
+        self._gae_on_values = GAE(gamma=cfg.gamma, lmbda=cfg.lmbda, value_network=None)
+        loss_actor, loss_critic = heads if heads is not None else (actor, critic)
+        self.critic_head = loss_critic
+        self.loss = ClipPPOLoss(loss_actor, loss_critic, clip_epsilon=cfg.clip_epsilon, clip_value=cfg.clip_value,
                                 entropy_bonus=cfg.entropy_coef > 0, entropy_coeff=cfg.entropy_coef,
                                 critic_coeff=cfg.value_coef, normalize_advantage=cfg.normalize_advantage,
                                 loss_critic_type="l2")
         if params is None:
             seen, params = set(), []
-            for p in list(actor.parameters()) + list(critic.parameters()):
+            modules = [actor, critic] + ([trunk] if trunk is not None else [])
+            for p in (p for m in modules for p in m.parameters()):
                 if id(p) not in seen:
                     seen.add(id(p))
                     params.append(p)
@@ -79,9 +91,35 @@ class PPO:
 
     @torch.no_grad()
     def advantages(self, batch: TensorDictBase) -> TensorDictBase:
-        """GAE in place: ``advantage``, ``value_target``, ``state_value`` (recurrent mode)."""
-        with set_recurrent_mode(True):
-            self.gae(batch)
+        """GAE in place: ``advantage``, ``value_target``, ``state_value``.
+
+        Without a shared trunk: TorchRL's GAE with the critic in recurrent mode (it marks
+        ``next`` as restarting wherever the root does, so the bootstrap values after an
+        episode start use the stored states; in single-step mode that same marking would
+        zero them, which is why recurrent mode is required here).
+
+        With a shared trunk the values come from the trunk output the rollout stored (same
+        parameters, so the same numbers, tested): the critic head reads it, step t+1's
+        value is reused as step t's bootstrap inside an episode, and the full critic runs
+        one step only on the ``next`` observations at episode ends and at the rollout end.
+        That is 2 x N x T fewer LSTM and conv evaluations.
+        """
+        keys = self.critic_head.in_keys
+        if self.trunk is None or not all(k in batch.keys(include_nested=True) for k in keys):
+            with set_recurrent_mode(True):
+                self.gae(batch)
+            return batch
+        value_key = self.critic_head.out_keys[0]
+        value = self.critic_head(batch.select(*keys))[value_key]  # [N, T, 1]
+        next_value = torch.empty_like(value)
+        next_value[:, :-1] = value[:, 1:]
+        ends = batch.get(("next", "done")).squeeze(-1).clone()  # [N, T]
+        ends[:, -1] = True
+        if ends.any():
+            next_value[ends] = self.critic(batch.get("next")[ends].clone())[value_key]
+        batch.set(value_key, value)
+        batch.set(("next", value_key), next_value)
+        self._gae_on_values(batch)
         return batch
 
     def update(self, batch: TensorDictBase, step: bool = True) -> dict[str, float]:
@@ -98,8 +136,11 @@ class PPO:
         count = 0
         for _ in range(cfg.epochs):
             for rows in torch.randperm(n).chunk(cfg.minibatches):
+                minibatch = batch[rows]
                 with set_recurrent_mode(True):
-                    out = self.loss(batch[rows])
+                    if self.trunk is not None:
+                        minibatch = self.trunk(minibatch)
+                    out = self.loss(minibatch)
                 total = out["loss_objective"] + out["loss_critic"]
                 if "loss_entropy" in out.keys():
                     total = total + out["loss_entropy"]

@@ -77,7 +77,7 @@ def build_maze_run(cfg: dict) -> MazeRun:
         gamma=loss["gamma"], lmbda=loss["lmbda"], epochs=loss["epochs"], minibatches=loss["minibatches"],
         clip_epsilon=loss["clip_epsilon"], clip_value=loss["clip_value"], value_coef=loss["value_coef"],
         entropy_coef=loss["entropy_coef"], lr=optim["lr"], adam_eps=optim["adam_eps"],
-        max_grad_norm=optim["max_grad_norm"]))
+        max_grad_norm=optim["max_grad_norm"]), trunk=agent.trunk, heads=(agent.actor_head, agent.critic_head))
     if spec.generator == "clutter":
         generator = ClutterGenerator(e["size"], max_walls=e["max_walls"], seed=seed + 1, device=device)
     else:
