@@ -207,3 +207,25 @@ def test_shared_trunk_advantages_equal_the_full_critic_ones():
                  heads=(agent.actor_head, agent.critic_head)).advantages(batch.clone())
     for key in ("advantage", "value_target", "state_value"):
         assert torch.allclose(shared[key], generic[key], atol=1e-5), key
+
+
+@pytest.mark.parametrize("mode", ["random", "deterministic"])
+def test_fused_actor_step_draws_the_same_actions_as_the_actor(mode):
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    agent = make_maze_agent(MazeAgentConfig(hidden_size=32, heads=(16,)))
+    env = TransformedEnv(MazeEnv(6, 15, max_steps=10, seed=0), Compose(InitTracker(), agent.primer()))
+    levels = ClutterGenerator(15, seed=0).sample(6)
+    out = []
+    for policy in (agent.actor, agent.actor_step):
+        torch.manual_seed(1)
+        td = env.reset(levels=levels)
+        with torch.no_grad(), set_exploration_type(ExplorationType(mode)):
+            out.append(env.rollout(25, policy, tensordict=td, auto_reset=False, break_when_any_done=False))
+    ref, fused = out
+    assert set(ref.keys(True, True)) == set(fused.keys(True, True))
+    assert torch.equal(ref["action"], fused["action"])
+    for key in ("logits", "action_log_prob", "features", ("next", "recurrent_state_c")):
+        assert torch.allclose(ref[key], fused[key], atol=1e-5), key
+    greedy = (ref["action"] == ref["logits"].argmax(-1)).float().mean()
+    assert (greedy == 1) == (mode == "deterministic")  # near-uniform init: sampling is not greedy

@@ -1,5 +1,11 @@
 """Students: the paper's maze actor-critic (the shared PPO comes with the training loop)."""
 
-from traced_rl.agents.maze import MazeAgent, MazeAgentConfig, MazeEncoder, make_maze_agent
+from traced_rl.agents.maze import (
+    MazeActorStep,
+    MazeAgent,
+    MazeAgentConfig,
+    MazeEncoder,
+    make_maze_agent,
+)
 
-__all__ = ["MazeAgent", "MazeAgentConfig", "MazeEncoder", "make_maze_agent"]
+__all__ = ["MazeActorStep", "MazeAgent", "MazeAgentConfig", "MazeEncoder", "make_maze_agent"]

@@ -158,22 +158,32 @@ class ResetLSTMModule(LSTMModule):
         in_key, h_key, c_key = self.in_keys[:3]
         x = tensordict.get(in_key)
         lead = x.shape[:-1]
-        x = x.reshape(-1, x.shape[-1])
+        h, c = self.step(x.reshape(-1, x.shape[-1]), tensordict.get(h_key, None), tensordict.get(c_key, None),
+                         tensordict.get("is_init", None))
         hidden = self.lstm.hidden_size
-        h, c = tensordict.get(h_key, None), tensordict.get(c_key, None)
-        if h is None:
-            h = c = x.new_zeros(x.shape[0], hidden)
-        else:
-            # a fresh episode starts from zeros, whatever the batch carried over
-            keep = tensordict.get("is_init").reshape(-1, 1).logical_not()
-            h, c = h.reshape(-1, hidden) * keep, c.reshape(-1, hidden) * keep
-        lstm = self.lstm
-        gates = torch.addmm(lstm.bias_ih_l0 + lstm.bias_hh_l0, x, lstm.weight_ih_l0.t())
-        gates = gates.addmm_(h, lstm.weight_hh_l0.t()) if not gates.requires_grad else gates + h @ lstm.weight_hh_l0.t()
-        i, f, cand, o = gates.chunk(4, 1)
-        c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(cand)
-        h = torch.sigmoid(o) * torch.tanh(c)
         tensordict.set(self.out_keys[0], h.reshape(*lead, hidden))
         tensordict.set(self.out_keys[1], h.reshape(*lead, 1, hidden))
         tensordict.set(self.out_keys[2], c.reshape(*lead, 1, hidden))
         return tensordict
+
+    def step(self, x: torch.Tensor, h: torch.Tensor | None, c: torch.Tensor | None,
+             is_init: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``x [M, I]``, stored states ``h, c [M, 1, H]`` (or ``None``: zeros), ``is_init [M, 1]``
+        -> new ``h, c [M, H]``; states are zeroed where ``is_init`` (a fresh episode)."""
+        hidden = self.lstm.hidden_size
+        if h is None:
+            h = c = x.new_zeros(x.shape[0], hidden)
+        else:
+            h, c = h.reshape(-1, hidden), c.reshape(-1, hidden)
+            if is_init is not None:
+                keep = is_init.reshape(-1, 1).logical_not()
+                h, c = h * keep, c * keep
+        lstm = self.lstm
+        gates = torch.addmm(lstm.bias_ih_l0 + lstm.bias_hh_l0, x, lstm.weight_ih_l0.t())
+        if gates.requires_grad:
+            gates = gates + h @ lstm.weight_hh_l0.t()
+        else:
+            gates.addmm_(h, lstm.weight_hh_l0.t())
+        i, f, cand, o = gates.chunk(4, 1)
+        c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(cand)
+        return torch.sigmoid(o) * torch.tanh(c), c

@@ -26,13 +26,20 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict import TensorDictBase
+from tensordict.nn import (
+    InteractionType,
+    TensorDictModule,
+    TensorDictModuleBase,
+    TensorDictSequential,
+    interaction_type,
+)
 from torch import nn
 from torchrl.modules import ActorValueOperator, LSTMModule, ProbabilisticActor, ValueOperator
 
 from traced_rl.agents.lstm import ResetLSTMModule
 
-__all__ = ["MazeAgentConfig", "MazeEncoder", "MazeAgent", "make_maze_agent"]
+__all__ = ["MazeAgentConfig", "MazeEncoder", "MazeAgent", "MazeActorStep", "make_maze_agent"]
 
 
 @dataclass(frozen=True)
@@ -94,6 +101,48 @@ def _head(in_size: int, hidden: Sequence[int], out: int, out_gain: float) -> nn.
     return nn.Sequential(*layers, final)
 
 
+class MazeActorStep(TensorDictModuleBase):
+    """The actor fused into one module for rollouts: the same parameters, keys and numbers
+    as ``MazeAgent.actor`` (and the same random draws), a third fewer TensorDict
+    operations per step.
+
+    Samples under ``set_exploration_type(RANDOM)`` and takes the most likely action
+    otherwise, like the ``ProbabilisticActor`` it replaces (whose default is deterministic).
+    In recurrent mode it defers to the full actor.
+    """
+
+    def __init__(self, actor: ProbabilisticActor, encoder: MazeEncoder, lstm: ResetLSTMModule, head: nn.Module):
+        super().__init__()
+        self.actor, self.encoder, self.lstm, self.head = actor, encoder, lstm, head
+        self.in_keys = ["image", "direction", "is_init", *lstm.in_keys[1:3]]
+        self.log_prob_key = "action_log_prob"
+        self.out_keys = ["embed", "features", "logits", "action", self.log_prob_key, *lstm.out_keys[1:3]]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        if self.lstm.recurrent_mode:
+            return self.actor(td)
+        embed = self.encoder(td.get("image"), td.get("direction"))
+        lead = embed.shape[:-1]
+        h_key, c_key = self.lstm.in_keys[1:3]
+        h, c = self.lstm.step(embed.reshape(-1, embed.shape[-1]), td.get(h_key, None), td.get(c_key, None),
+                              td.get("is_init", None))
+        logits = self.head(h)
+        log_probs = logits - logits.logsumexp(-1, keepdim=True)  # as torch's Categorical
+        if interaction_type() is InteractionType.RANDOM:
+            action = torch.multinomial(log_probs.exp(), 1, True).squeeze(-1)
+        else:
+            action = log_probs.argmax(-1)
+        hidden = h.shape[-1]
+        td.set("embed", embed)
+        td.set("features", h.reshape(*lead, hidden))
+        td.set("logits", logits.reshape(*lead, -1))
+        td.set("action", action.reshape(lead))
+        td.set(self.log_prob_key, log_probs.gather(-1, action.unsqueeze(-1)).reshape(lead))
+        td.set(self.lstm.out_keys[1], h.reshape(*lead, 1, hidden))
+        td.set(self.lstm.out_keys[2], c.reshape(*lead, 1, hidden))
+        return td
+
+
 @dataclass
 class MazeAgent:
     """The pieces of the maze student.
@@ -105,6 +154,7 @@ class MazeAgent:
         operator: the ``ActorValueOperator`` holding all parameters.
         actor_head, critic_head: the same heads without the trunk, reading ``features``
             (for a PPO that runs the trunk once per minibatch: ``PPO(..., trunk=agent.trunk)``).
+        actor_step: :class:`MazeActorStep`, the actor fused for rollouts.
     """
 
     actor: ProbabilisticActor
@@ -113,6 +163,7 @@ class MazeAgent:
     operator: ActorValueOperator
     actor_head: ProbabilisticActor
     critic_head: TensorDictModule
+    actor_step: MazeActorStep
 
     @property
     def trunk(self) -> TensorDictModule:
@@ -146,7 +197,8 @@ def make_maze_agent(cfg: MazeAgentConfig | None = None, device: torch.device | s
         return ProbabilisticActor(module, in_keys=["logits"], out_keys=["action"],
                                   distribution_class=torch.distributions.Categorical, return_log_prob=True)
 
-    return MazeAgent(actor=categorical(operator.get_policy_operator()), critic=operator.get_value_operator(),
-                     lstm=lstm, operator=operator, actor_head=categorical(operator.get_policy_head()),
-                     critic_head=operator.get_value_head())
+    actor = categorical(operator.get_policy_operator())
+    return MazeAgent(actor=actor, critic=operator.get_value_operator(), lstm=lstm, operator=operator,
+                     actor_head=categorical(operator.get_policy_head()), critic_head=operator.get_value_head(),
+                     actor_step=MazeActorStep(actor, encoder.module, lstm, policy.module))
 

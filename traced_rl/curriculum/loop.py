@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from traced_rl.agents.ppo import PPO
 from traced_rl.curriculum.buffer import LevelBuffer
@@ -71,7 +72,8 @@ class UEDLoop:
     Args:
         env: a batched level env (``reset(levels=, level_ids=)``) wrapped with ``InitTracker``
             and the student's recurrent-state primer.
-        actor: the student's policy (a TorchRL ``ProbabilisticActor``).
+        actor: the student's policy for rollouts (a TorchRL ``ProbabilisticActor`` or any module
+            writing the same keys, e.g. :class:`~traced_rl.agents.MazeActorStep`); it samples.
         ppo: the :class:`~traced_rl.agents.ppo.PPO` of the student.
         algo: a key of :data:`ALGORITHMS`.
         generator: new levels, ``sample(n)``; editor: ``mutate(levels)`` (ACCEL family).
@@ -108,7 +110,7 @@ class UEDLoop:
     def rollout(self, levels, level_ids: torch.Tensor) -> TensorDictBase:
         """``[num_envs, T]`` batch of the actor on ``levels`` (done slots replay their level)."""
         td = self.env.reset(levels=levels, level_ids=level_ids)
-        with torch.no_grad():
+        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):  # TorchRL's default: the mode
             batch = self.env.rollout(self.rollout_length, self.actor, tensordict=td,
                                      break_when_any_done=False, auto_reset=False)
         self.counters.env_steps += batch.numel()

@@ -97,7 +97,7 @@ def build_maze_run(cfg: dict) -> MazeRun:
                                               autocast_dtype=torch.bfloat16 if s["atpl_bfloat16"] else None)
     regret = RegretScore(make_score(s["value_score"]), transition, alpha=s["alpha"] if spec.alpha else 0.0,
                          reduction=s["reduction"])
-    loop = UEDLoop(env, agent.actor, ppo, algo=algo, generator=generator, editor=editor, buffer=buffer,
+    loop = UEDLoop(env, agent.actor_step, ppo, algo=algo, generator=generator, editor=editor, buffer=buffer,
                    regret=regret, rollout_length=c["rollout_length"], num_parents=lb["num_parents"])
     return MazeRun(dict(cfg), env, agent, ppo, generator, editor, buffer, regret, loop)
 
