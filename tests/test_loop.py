@@ -93,3 +93,27 @@ def test_rollouts_sample_the_policy_rather_than_take_its_mode():
     batch = loop.rollout(loop.generator.sample(4), loop._fresh_ids())
     greedy = (batch["action"] == batch["logits"].argmax(-1)).float().mean()
     assert greedy < 0.5  # near-uniform initial policy over 7 actions: about 1/7 agree
+
+
+def test_replay_cycles_report_ppo_statistics_episode_returns_and_phase_times():
+    loop = make_loop("accel")
+    metrics = [m for m in run(loop, 10) if "train/loss_objective" in m]
+    assert metrics
+    m = metrics[-1]
+    for key in ("train/loss_critic", "train/kl_approx", "train/clip_fraction", "train/explained_variance",
+                "train/grad_norm", "train/episodes", "time/rollout_s", "time/update_s", "time/score_s",
+                "time/advantages_s"):
+        assert key in m, key
+    assert 0 <= m["train/clip_fraction"] <= 1 and m["time/update_s"] > 0
+    if m["train/episodes"]:
+        assert 0 <= m["train/solved_rate"] <= 1 and 1 <= m["train/episode_length"] <= 12
+
+
+def test_explained_variance_by_hand():
+    from traced_rl.agents.ppo import explained_variance
+
+    target = torch.tensor([1.0, 2.0, 3.0, 4.0])
+    assert explained_variance(target, target) == 1.0
+    assert explained_variance(torch.full((4,), 2.5), target) == pytest.approx(0.0)
+    # residual [1, 0, 1, 0] - var 1/3 over var(target) 5/3
+    assert explained_variance(target - torch.tensor([1.0, 0.0, 1.0, 0.0]), target) == pytest.approx(0.8)

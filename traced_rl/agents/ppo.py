@@ -22,7 +22,7 @@ from torchrl.modules import set_recurrent_mode
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-__all__ = ["PPOConfig", "PPO"]
+__all__ = ["PPOConfig", "PPO", "explained_variance"]
 
 
 @dataclass(frozen=True)
@@ -49,6 +49,13 @@ class PPOConfig:
             raise ValueError(f"epochs and minibatches must be >= 1, got {self.epochs}, {self.minibatches}")
         if self.lr <= 0 or self.clip_epsilon <= 0:
             raise ValueError(f"lr and clip_epsilon must be > 0, got {self.lr}, {self.clip_epsilon}")
+
+
+def explained_variance(value: torch.Tensor, target: torch.Tensor) -> float:
+    """``1 − Var(target − value) / Var(target)``: 1 is a perfect critic, 0 a constant one
+    (NaN when the targets do not vary)."""
+    var = target.var()
+    return float(1 - (target - value).var() / var) if var > 0 else float("nan")
 
 
 class PPO:
@@ -156,7 +163,9 @@ class PPO:
                 count += 1
         if step:
             self.num_updates += 1
-        return {k: v / count for k, v in sums.items()}
+        out = {k: v / count for k, v in sums.items()}
+        out["explained_variance"] = explained_variance(batch["state_value"], batch["value_target"])
+        return out
 
     def state_dict(self) -> dict:
         return {"optimizer": self.optimizer.state_dict(), "num_updates": self.num_updates}

@@ -21,6 +21,9 @@ parents, or competing like new levels: the buffer config's ``children`` switch).
 
 from __future__ import annotations
 
+import time
+from collections import defaultdict
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import torch
@@ -105,14 +108,24 @@ class UEDLoop:
         if spec.editor and self.num_envs % num_parents:
             raise ValueError(f"num_envs ({self.num_envs}) must be a multiple of num_parents ({num_parents})")
         self.counters = LoopCounters()
+        self._seconds: dict[str, float] = defaultdict(float)
+
+    @contextmanager
+    def _timed(self, phase: str):
+        tic = time.perf_counter()
+        try:
+            yield
+        finally:
+            self._seconds[phase] += time.perf_counter() - tic
 
     # ------------------------------------------------------------------ pieces
     def rollout(self, levels, level_ids: torch.Tensor) -> TensorDictBase:
         """``[num_envs, T]`` batch of the actor on ``levels`` (done slots replay their level)."""
-        td = self.env.reset(levels=levels, level_ids=level_ids)
-        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):  # TorchRL's default: the mode
-            batch = self.env.rollout(self.rollout_length, self.actor, tensordict=td,
-                                     break_when_any_done=False, auto_reset=False)
+        with self._timed("rollout"):
+            td = self.env.reset(levels=levels, level_ids=level_ids)
+            with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):  # TorchRL's default: the mode
+                batch = self.env.rollout(self.rollout_length, self.actor, tensordict=td,
+                                         break_when_any_done=False, auto_reset=False)
         self.counters.env_steps += batch.numel()
         return batch
 
@@ -126,11 +139,15 @@ class UEDLoop:
     def cycle(self) -> dict[str, float]:
         """One teacher decision and what follows; returns the cycle's metrics."""
         self.counters.cycles += 1
+        self._seconds.clear()
         metrics: dict[str, float] = {}
         if not self.spec.buffer:  # DR: train on every new batch
             batch = self.rollout(self.generator.sample(self.num_envs), self._fresh_ids())
-            self.ppo.advantages(batch)
-            metrics.update({f"train/{k}": v for k, v in self.ppo.update(batch).items()})
+            with self._timed("advantages"):
+                self.ppo.advantages(batch)
+            with self._timed("update"):
+                metrics.update({f"train/{k}": v for k, v in self.ppo.update(batch).items()})
+            metrics.update(self._episode_metrics(batch))
             self.counters.new_cycles += 1
         elif self.buffer.sample_replay_decision():
             metrics.update(self._replay_cycle())
@@ -140,13 +157,16 @@ class UEDLoop:
         metrics["loop/ppo_updates"] = float(self.ppo.num_updates)
         if self.buffer is not None:
             metrics.update({f"level_buffer/{k}": v for k, v in self.buffer.stats().items()})
+        metrics.update({f"time/{k}_s": v for k, v in self._seconds.items()})
         return metrics
 
     def _new_levels_cycle(self) -> dict[str, float]:
         levels = self.generator.sample(self.num_envs)
         batch = self.rollout(levels, self._fresh_ids())
-        self.ppo.advantages(batch)  # no gradient step on new levels (PLR⊥)
-        scores = self.regret(batch, rollout_kind="new")
+        with self._timed("advantages"):
+            self.ppo.advantages(batch)  # no gradient step on new levels (PLR⊥)
+        with self._timed("score"):
+            scores = self.regret(batch, rollout_kind="new")
         rows = self._scored_rows(scores)
         slots = self.buffer.insert_batch(levels[rows], scores["score"], self._extras(scores), kind="new")
         self.counters.new_cycles += 1
@@ -156,10 +176,15 @@ class UEDLoop:
         buf = self.buffer
         idx, levels = buf.sample_replay_levels(self.num_envs)
         batch = self.rollout(levels, buf.level_ids(idx))
-        self.ppo.advantages(batch)
-        pending = self.regret.submit(batch, rollout_kind="replay")  # overlaps the update
-        metrics = {f"train/{k}": v for k, v in self.ppo.update(batch, step=True).items()}
-        scores = pending.result()
+        with self._timed("advantages"):
+            self.ppo.advantages(batch)
+        with self._timed("score"):
+            pending = self.regret.submit(batch, rollout_kind="replay")  # overlaps the update
+        with self._timed("update"):
+            metrics = {f"train/{k}": v for k, v in self.ppo.update(batch, step=True).items()}
+        metrics.update(self._episode_metrics(batch))
+        with self._timed("score"):
+            scores = pending.result()
         slots = buf.slots_of(scores["level_id"])
         keep = slots >= 0
         buf.update_batch(slots[keep], scores["score"][keep],
@@ -191,8 +216,10 @@ class UEDLoop:
             # every env slot gets its own child of a parent copy; children compete like new levels
             children = self.editor.mutate(buf.levels(parents.repeat_interleave(reps)[: self.num_envs]))
             cbatch = self.rollout(children, self._fresh_ids())
-        self.ppo.advantages(cbatch)
-        cscores = self.regret(cbatch, rollout_kind="edit")
+        with self._timed("advantages"):
+            self.ppo.advantages(cbatch)
+        with self._timed("score"):
+            cscores = self.regret(cbatch, rollout_kind="edit")
         which = self._scored_rows(cscores)  # child index (replace) or env row (compete)
         if buf.config.children == "replace":
             placed = buf.replace_batch(parents[which], children[which], cscores["score"], self._extras(cscores))
@@ -200,6 +227,18 @@ class UEDLoop:
             placed = buf.insert_batch(children[which], cscores["score"], self._extras(cscores), kind="edit")
         self.counters.edit_cycles += 1
         return {"teacher/children": float(which.numel()), "teacher/children_placed": float((placed >= 0).sum())}
+
+    @staticmethod
+    def _episode_metrics(batch: TensorDictBase) -> dict[str, float]:
+        """Returns, lengths and solved rate of the training batch's complete episodes."""
+        ep = find_episodes(batch)
+        done = ep.complete
+        if not bool(done.any()):
+            return {"train/episodes": 0.0}
+        returns = ep.sum(batch["next", "reward"].squeeze(-1))[done]
+        return {"train/episodes": float(done.sum()), "train/episode_return": float(returns.mean()),
+                "train/solved_rate": float((returns > 0).float().mean()),
+                "train/episode_length": float(ep.length[done].float().mean())}
 
     @staticmethod
     def _extras(scores: TensorDictBase) -> dict[str, torch.Tensor]:
