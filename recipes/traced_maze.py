@@ -54,7 +54,7 @@ def main(cfg: DictConfig) -> None:
         updates = run.ppo.num_updates
         if cfg.eval.interval and updates > before and updates % cfg.eval.interval == 0:
             tic = time.perf_counter()
-            results = evaluate_suite(run.agent.actor, cfg.eval.suite, cfg.eval.episodes, seed=cfg.seed,
+            results = evaluate_suite(run.agent.actor_step, cfg.eval.suite, cfg.eval.episodes, seed=cfg.seed,
                                      deterministic=cfg.eval.deterministic,
                                      env_transforms=lambda: [run.agent.primer()], device=cfg.device)
             metrics.update({f"eval/{k}": v for k, v in results.items()})
