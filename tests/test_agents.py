@@ -229,3 +229,25 @@ def test_fused_actor_step_draws_the_same_actions_as_the_actor(mode):
         assert torch.allclose(ref[key], fused[key], atol=1e-5), key
     greedy = (ref["action"] == ref["logits"].argmax(-1)).float().mean()
     assert (greedy == 1) == (mode == "deterministic")  # near-uniform init: sampling is not greedy
+
+
+@pytest.mark.parametrize("shared", [False, True])
+def test_reference_ppo_treats_time_limits_and_rollout_ends_as_terminal(shared):
+    agent = make_maze_agent(MazeAgentConfig(hidden_size=32, heads=(16,)))
+    batch = _rollout(agent)  # max_steps 30: truncations inside the rollout
+    truncated = batch["next", "truncated"].squeeze(-1)
+    assert truncated.any() and not batch["next", "terminated"].any()
+    extra = dict(trunk=agent.trunk, heads=(agent.actor_head, agent.critic_head)) if shared else {}
+    ppo = PPO(agent.actor, agent.critic, PPOConfig(bootstrap=False, lmbda=0.0), **extra)  # λ=0: one-step TD
+    ppo.advantages(batch)
+    r, v = batch["next", "reward"].squeeze(-1), batch["state_value"].squeeze(-1)
+    cut = truncated.clone()
+    cut[:, -1] = True
+    adv = batch["advantage"].squeeze(-1)
+    assert torch.allclose(adv[cut], (r - v)[cut], atol=1e-6)  # no bootstrap at cuts
+    nv = batch["next", "state_value"].squeeze(-1)
+    assert torch.allclose(adv[~cut], (r + ppo.cfg.gamma * nv - v)[~cut], atol=1e-6)
+    assert torch.equal(batch["next", "truncated"].squeeze(-1), truncated)  # the env's keys are untouched
+    # the default bootstraps at the cuts
+    boot = PPO(agent.actor, agent.critic, PPOConfig(lmbda=0.0), **extra).advantages(batch.clone())
+    assert not torch.allclose(boot["advantage"].squeeze(-1)[cut], (r - v)[cut], atol=1e-4)

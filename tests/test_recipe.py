@@ -91,10 +91,40 @@ def test_evaluation_does_not_disturb_training():
         while run.ppo.num_updates < 3:
             run.loop.cycle()
             if with_eval:
-                evaluate_suite(run.agent.actor, suite, episodes=2, env_transforms=lambda: [run.agent.primer()])
+                evaluate_suite(run.agent.actor_step, suite, episodes=2, env_transforms=lambda: [run.agent.primer()])
         state = {k: v.clone() for k, v in run.agent.operator.state_dict().items()}
         return state, run.buffer.sampler.difficulty.clone(), vars(run.loop.counters).copy()
 
     plain, evaluated = train(False), train(True)
     assert all(torch.equal(plain[0][k], evaluated[0][k]) for k in plain[0])
     assert torch.equal(plain[1], evaluated[1]) and plain[2] == evaluated[2]
+
+
+def tiny_config(*overrides: str) -> dict:
+    from omegaconf import OmegaConf
+
+    base = OmegaConf.load(RECIPE.parent / "config" / "traced_maze.yaml")
+    base.merge_with(OmegaConf.from_dotlist([*TINY, *overrides]))
+    cfg = OmegaConf.to_container(base, resolve=False)
+    cfg.pop("hydra")
+    return cfg
+
+
+@pytest.mark.parametrize("preset,heads,bootstrap,reduction", [("paper", (32, 32), True, "mean"),
+                                                              ("reference", (32,), False, "episode_sum")])
+def test_preset_decides_heads_bootstrap_and_score_reduction(preset, heads, bootstrap, reduction):
+    from traced_rl.train.maze import build_maze_run
+
+    cfg = tiny_config("algo=accel_atpl", f"preset={preset}", "agent.heads=null")
+    run = build_maze_run(cfg)
+    for head in (run.agent.actor_head, run.agent.critic_head):
+        linears = [m for m in head.modules() if isinstance(m, torch.nn.Linear)]
+        assert tuple(m.out_features for m in linears[:-1]) == heads
+    assert run.ppo.cfg.bootstrap is bootstrap and run.regret.reduction == reduction
+    assert run.buffer.config.preset == preset
+    run.close()
+    # an explicit value wins over the preset
+    run = build_maze_run(tiny_config("algo=accel", f"preset={preset}", "loss.bootstrap=true"))
+    assert run.ppo.cfg.bootstrap is True
+    with pytest.raises(ValueError, match="preset must be one of"):
+        build_maze_run(tiny_config("algo=accel", "preset=official"))

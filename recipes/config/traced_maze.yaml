@@ -1,7 +1,8 @@
 # TRACED and its baselines on the maze: the paper's hyperparameters are the defaults.
 # python recipes/traced_maze.py algo=accel updates=200 seed=3
 algo: traced          # dr | plr | accel | accel_atpl | traced_no_atpl | traced
-preset: paper         # paper | reference (level buffer switches, docs/curriculum.md)
+preset: paper         # paper | reference: the level buffer's switches (docs/curriculum.md) and every
+                      # null below (heads, bootstrap, reduction) follow the paper or the official code
 updates: 10000        # PPO updates (replay cycles; DR: every cycle)
 seed: 0
 device: cpu
@@ -21,7 +22,7 @@ collector:
 
 agent:
   hidden_size: 256
-  heads: [32, 32]     # the official code: [32]
+  heads: null         # hidden layers of the actor and critic heads; null: paper [32, 32], reference [32]
 
 loss:
   gamma: 0.995
@@ -32,6 +33,7 @@ loss:
   clip_value: 0.2
   value_coef: 0.5
   entropy_coef: 0.0
+  bootstrap: null     # bootstrap V(next) at time limits and rollout ends; null: paper true, reference false (spec §7.3)
 
 optim:
   lr: 1.0e-4
@@ -50,7 +52,7 @@ scores:
   value_score: pvl    # pvl | maxmc | value_l1 | entropy
   alpha: 1.0          # ATPL weight (used by accel_atpl and traced)
   beta: 1.0           # Co-Learnability weight (used by traced_no_atpl and traced)
-  reduction: mean     # mean | episode_sum (the official code)
+  reduction: null     # mean | episode_sum; null: paper mean, reference episode_sum (spec §1.4)
   atpl_background: process   # false | thread | process
   atpl_bfloat16: false
 

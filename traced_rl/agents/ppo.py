@@ -41,6 +41,9 @@ class PPOConfig:
     value_coef: float = 0.5
     entropy_coef: float = 0.0
     normalize_advantage: bool = True
+    #: False: time-limit ends and rollout ends are terminal (no bootstrap), as the official
+    #: code does (spec §7.3); True: both bootstrap from V(next), the correct treatment
+    bootstrap: bool = True
 
     def __post_init__(self) -> None:
         if not 0 < self.gamma <= 1 or not 0 <= self.lmbda <= 1:
@@ -72,6 +75,8 @@ class PPO:
             critic (the gradients are the same). GAE still uses ``critic``.
     """
 
+    _CUT_TERMINATED, _CUT_DONE = "terminated_or_cut", "done_or_cut"  # GAE's keys when not bootstrapping
+
     def __init__(self, actor, critic, cfg: PPOConfig | None = None, params=None, *, trunk=None, heads=None):
         self.cfg = cfg = cfg or PPOConfig()
         if (trunk is None) != (heads is None):
@@ -79,6 +84,9 @@ class PPO:
         self.actor, self.critic, self.trunk = actor, critic, trunk
         self.gae = GAE(gamma=cfg.gamma, lmbda=cfg.lmbda, value_network=critic, deactivate_vmap=True)
         self._gae_on_values = GAE(gamma=cfg.gamma, lmbda=cfg.lmbda, value_network=None)
+        if not cfg.bootstrap:
+            for gae in (self.gae, self._gae_on_values):
+                gae.set_keys(terminated=self._CUT_TERMINATED, done=self._CUT_DONE)
         loss_actor, loss_critic = heads if heads is not None else (actor, critic)
         self.critic_head = loss_critic
         self.loss = ClipPPOLoss(loss_actor, loss_critic, clip_epsilon=cfg.clip_epsilon, clip_value=cfg.clip_value,
@@ -111,6 +119,8 @@ class PPO:
         one step only on the ``next`` observations at episode ends and at the rollout end.
         That is 2 x N x T fewer LSTM and conv evaluations.
         """
+        if not self.cfg.bootstrap:
+            self._terminal_at_cuts(batch)
         keys = self.critic_head.in_keys
         if self.trunk is None or not all(k in batch.keys(include_nested=True) for k in keys):
             with set_recurrent_mode(True):
@@ -128,6 +138,15 @@ class PPO:
         batch.set(("next", value_key), next_value)
         self._gae_on_values(batch)
         return batch
+
+    def _terminal_at_cuts(self, batch: TensorDictBase) -> None:
+        """GAE reads ``("next", "terminated_or_cut")``: terminated, truncated or the rollout's
+        last step. The env's own keys stay as they are (the scores need the real ends)."""
+        nxt = batch.get("next")
+        cut = nxt.get("terminated") | nxt.get("truncated")
+        cut[:, -1] = True
+        nxt.set(self._CUT_TERMINATED, cut)
+        nxt.set(self._CUT_DONE, cut | nxt.get("done"))
 
     def update(self, batch: TensorDictBase, step: bool = True) -> dict[str, float]:
         """``epochs`` passes over ``minibatches`` groups of whole rows; returns mean losses.

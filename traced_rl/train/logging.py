@@ -35,8 +35,9 @@ def make_logger(backend: str, run_dir: str | Path, *, mode: str = "offline", pro
         try:
             from torchrl.record.loggers import WandbLogger
 
+            # log_env_packages=False: no pip freeze in every run's config
             return WandbLogger(exp_name=run_dir.name, save_dir=str(run_dir), project=project, offline=mode == "offline",
-                               config=config or {})
+                               config=config or {}, log_env_packages=False)
         except Exception as err:  # noqa: BLE001 - any start-up failure falls back to CSV
             warnings.warn(f"W&B could not start ({err!r}); logging to CSV in {run_dir}", stacklevel=2)
     return CSVLogger(exp_name="metrics", log_dir=str(run_dir))

@@ -30,7 +30,7 @@ from traced_rl.scoring import (
     make_score,
 )
 
-__all__ = ["MazeRun", "build_maze_run", "run_state", "load_run_state", "save_checkpoint", "load_checkpoint",
+__all__ = ["MazeRun", "PRESET_DEFAULTS", "resolve_preset", "build_maze_run", "run_state", "load_run_state", "save_checkpoint", "load_checkpoint",
            "RESUME_IGNORED_KEYS"]
 
 #: config keys that may differ between a checkpoint and the run that resumes it
@@ -58,8 +58,32 @@ class MazeRun:
             self.transition.close()
 
 
+#: what ``preset`` decides outside the level buffer (a ``null`` in the config takes these)
+PRESET_DEFAULTS = {
+    "paper": {("agent", "heads"): [32, 32], ("loss", "bootstrap"): True, ("scores", "reduction"): "mean"},
+    "reference": {("agent", "heads"): [32], ("loss", "bootstrap"): False, ("scores", "reduction"): "episode_sum"},
+}
+
+
+def resolve_preset(cfg: dict) -> dict:
+    """A copy of ``cfg`` with every ``null`` that the preset decides filled in."""
+    preset = cfg["preset"]
+    if preset not in PRESET_DEFAULTS:
+        raise ValueError(f"preset must be one of {sorted(PRESET_DEFAULTS)}, got {preset!r}")
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in cfg.items()}
+    for (group, key), value in PRESET_DEFAULTS[preset].items():
+        if out[group].get(key) is None:
+            out[group][key] = value
+    return out
+
+
 def build_maze_run(cfg: dict) -> MazeRun:
-    """Everything a maze run needs, from the recipe config (``dict`` or ``DictConfig``)."""
+    """Everything a maze run needs, from the recipe config (``dict`` or ``DictConfig``).
+
+    ``null`` values of ``agent.heads``, ``loss.bootstrap`` and ``scores.reduction`` follow
+    ``preset`` (:data:`PRESET_DEFAULTS`).
+    """
+    cfg = resolve_preset(cfg)
     algo = cfg["algo"]
     if algo not in ALGORITHMS:
         raise ValueError(f"algo must be one of {sorted(ALGORITHMS)}, got {algo!r}")
@@ -76,7 +100,7 @@ def build_maze_run(cfg: dict) -> MazeRun:
     ppo = PPO(agent.actor, agent.critic, PPOConfig(
         gamma=loss["gamma"], lmbda=loss["lmbda"], epochs=loss["epochs"], minibatches=loss["minibatches"],
         clip_epsilon=loss["clip_epsilon"], clip_value=loss["clip_value"], value_coef=loss["value_coef"],
-        entropy_coef=loss["entropy_coef"], lr=optim["lr"], adam_eps=optim["adam_eps"],
+        entropy_coef=loss["entropy_coef"], bootstrap=bool(loss["bootstrap"]), lr=optim["lr"], adam_eps=optim["adam_eps"],
         max_grad_norm=optim["max_grad_norm"]), trunk=agent.trunk, heads=(agent.actor_head, agent.critic_head))
     if spec.generator == "clutter":
         generator = ClutterGenerator(e["size"], max_walls=e["max_walls"], seed=seed + 1, device=device)
