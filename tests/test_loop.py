@@ -102,7 +102,8 @@ def test_replay_cycles_report_ppo_statistics_episode_returns_and_phase_times():
     m = metrics[-1]
     for key in ("train/loss_critic", "train/kl_approx", "train/clip_fraction", "train/explained_variance",
                 "train/grad_norm", "train/episodes", "time/rollout_s", "time/update_s", "time/score_s",
-                "time/advantages_s"):
+                "time/advantages_s", "level_buffer/inserted", "level_buffer/replaced",
+                "level_buffer/weighted_num_blocks", "level_buffer/weighted_shortest_path_length"):
         assert key in m, key
     assert 0 <= m["train/clip_fraction"] <= 1 and m["time/update_s"] > 0
     if m["train/episodes"]:

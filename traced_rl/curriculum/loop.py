@@ -157,6 +157,8 @@ class UEDLoop:
         metrics["loop/ppo_updates"] = float(self.ppo.num_updates)
         if self.buffer is not None:
             metrics.update({f"level_buffer/{k}": v for k, v in self.buffer.stats().items()})
+            # cumulative: replay decisions, levels inserted / rejected / evicted / replaced by children
+            metrics.update({f"level_buffer/{k}": float(v) for k, v in self.buffer.counters.items()})
         metrics.update({f"time/{k}_s": v for k, v in self._seconds.items()})
         return metrics
 
