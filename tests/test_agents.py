@@ -251,3 +251,16 @@ def test_reference_ppo_treats_time_limits_and_rollout_ends_as_terminal(shared):
     # the default bootstraps at the cuts
     boot = PPO(agent.actor, agent.critic, PPOConfig(lmbda=0.0), **extra).advantages(batch.clone())
     assert not torch.allclose(boot["advantage"].squeeze(-1)[cut], (r - v)[cut], atol=1e-4)
+
+
+def test_l2_value_loss_is_half_the_squared_error_times_value_coef():
+    # the official code: value_coef · ½ · max((V − R)², (V_clip − R)²); at the rollout's own
+    # parameters V = V_old, so the clipped and unclipped terms agree
+    agent = make_maze_agent(MazeAgentConfig(hidden_size=32, heads=(16,)))
+    batch = _rollout(agent)
+    ppo = PPO(agent.actor, agent.critic, PPOConfig(), trunk=agent.trunk, heads=(agent.actor_head, agent.critic_head))
+    ppo.advantages(batch)
+    with set_recurrent_mode(True):
+        out = ppo.loss(ppo.trunk(batch.clone()))
+    expect = 0.5 * 0.5 * ((batch["state_value"] - batch["value_target"]) ** 2).mean()
+    assert float(out["loss_critic"]) == pytest.approx(float(expect), rel=1e-5)

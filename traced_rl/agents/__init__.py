@@ -1,5 +1,6 @@
-"""Students: the paper's maze actor-critic (the shared PPO comes with the training loop)."""
+"""Students: the paper's maze and BipedalWalker actor-critics, and the one PPO (``ppo.py``)."""
 
+from traced_rl.agents.bipedal import BipedalAgent, BipedalAgentConfig, make_bipedal_agent
 from traced_rl.agents.maze import (
     MazeActorStep,
     MazeAgent,
@@ -8,4 +9,5 @@ from traced_rl.agents.maze import (
     make_maze_agent,
 )
 
-__all__ = ["MazeActorStep", "MazeAgent", "MazeAgentConfig", "MazeEncoder", "make_maze_agent"]
+__all__ = ["BipedalAgent", "BipedalAgentConfig", "MazeActorStep", "MazeAgent", "MazeAgentConfig", "MazeEncoder",
+           "make_bipedal_agent", "make_maze_agent"]

@@ -7,6 +7,12 @@ in TorchRL's recurrent mode over ``[B, T]`` minibatches of whole rows for the lo
 hidden states are recomputed with the current parameters, as the official code does);
 GAE uses the hidden states stored by the rollout (see :meth:`PPO.advantages`).
 
+BipedalWalker (spec §0 bipedal column) is :data:`BIPEDAL_PPO`: γ 0.99, λ 0.9, lr 3e-4,
+5 epochs of 32 minibatches of single steps (``minibatch_over="steps"``: the ``[N, T]``
+batch flattened to ``[N·T]`` after GAE), no value clipping with a Huber value loss
+(``value_loss="smooth_l1"``), entropy 1e-3, advantages normalised once over the whole batch
+(``normalize_advantage_over="batch"``, as the official code).
+
 ``update(batch, step=False)`` computes everything but skips ``optimizer.step()`` (PLR⊥'s
 "no exploratory gradient updates"); :attr:`PPO.num_updates` counts the steps really taken.
 """
@@ -18,29 +24,47 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDictBase
 from torch import nn
-from torchrl.modules import set_recurrent_mode
+from torchrl.modules import GRUModule, LSTMModule, set_recurrent_mode
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-__all__ = ["PPOConfig", "PPO", "explained_variance"]
+__all__ = ["PPOConfig", "PPO", "BIPEDAL_PPO", "explained_variance"]
+
+_VALUE_LOSSES = ("l2", "smooth_l1")
+_MINIBATCH_OVER = ("rows", "steps")
+_ADVANTAGE_NORM_OVER = ("minibatch", "batch")
+_RECURRENT = (LSTMModule, GRUModule, nn.RNNBase)
 
 
 @dataclass(frozen=True)
 class PPOConfig:
-    """PPO hyperparameters (paper maze defaults)."""
+    """PPO hyperparameters (paper maze defaults; :data:`BIPEDAL_PPO` for BipedalWalker)."""
 
     gamma: float = 0.995
     lmbda: float = 0.95
     epochs: int = 5
     minibatches: int = 1
+    #: "rows": minibatches of whole ``[T]`` sequences (recurrent students); "steps": the
+    #: ``[N, T]`` batch flattened to ``[N·T]`` and split into random groups of steps
+    #: (feed-forward students only)
+    minibatch_over: str = "rows"
     clip_epsilon: float = 0.2
+    #: value clipping threshold; None: no value clipping
     clip_value: float | None = 0.2
+    #: "l2": ½ (V − R)², clipped like the official code when ``clip_value`` is set; or
+    #: "smooth_l1" (torch's Huber loss, β = 1; the official code's value loss when value
+    #: clipping is off). Either is then weighted by ``value_coef``.
+    value_loss: str = "l2"
     lr: float = 1e-4
     adam_eps: float = 1e-5
     max_grad_norm: float = 0.5
     value_coef: float = 0.5
     entropy_coef: float = 0.0
     normalize_advantage: bool = True
+    #: "minibatch": TorchRL's normalisation of each minibatch inside the loss; "batch": once
+    #: over the whole batch before the epochs, ``(A − mean) / (std + 1e-5)`` (the official
+    #: code). The same thing with one minibatch, up to the ε.
+    normalize_advantage_over: str = "minibatch"
     #: False: time-limit ends and rollout ends are terminal (no bootstrap), as the official
     #: code does (spec §7.3); True: both bootstrap from V(next), the correct treatment
     bootstrap: bool = True
@@ -52,6 +76,23 @@ class PPOConfig:
             raise ValueError(f"epochs and minibatches must be >= 1, got {self.epochs}, {self.minibatches}")
         if self.lr <= 0 or self.clip_epsilon <= 0:
             raise ValueError(f"lr and clip_epsilon must be > 0, got {self.lr}, {self.clip_epsilon}")
+        if self.clip_value is not None and not self.clip_value > 0:
+            raise ValueError(f"clip_value must be None (no value clipping) or > 0, got {self.clip_value}")
+        if self.value_loss not in _VALUE_LOSSES:
+            raise ValueError(f"value_loss must be one of {_VALUE_LOSSES}, got {self.value_loss!r}")
+        if self.minibatch_over not in _MINIBATCH_OVER:
+            raise ValueError(f"minibatch_over must be one of {_MINIBATCH_OVER}, got {self.minibatch_over!r}")
+        if self.normalize_advantage_over not in _ADVANTAGE_NORM_OVER:
+            raise ValueError(f"normalize_advantage_over must be one of {_ADVANTAGE_NORM_OVER}, "
+                             f"got {self.normalize_advantage_over!r}")
+        if self.entropy_coef < 0 or self.value_coef < 0:
+            raise ValueError(f"entropy_coef and value_coef must be >= 0, got {self.entropy_coef}, {self.value_coef}")
+
+
+#: BipedalWalker PPO (spec §0 bipedal column, §7.3)
+BIPEDAL_PPO = PPOConfig(gamma=0.99, lmbda=0.9, epochs=5, minibatches=32, minibatch_over="steps", clip_epsilon=0.2,
+                        clip_value=None, value_loss="smooth_l1", lr=3e-4, adam_eps=1e-5, max_grad_norm=0.5,
+                        value_coef=0.5, entropy_coef=1e-3, normalize_advantage_over="batch")
 
 
 def explained_variance(value: torch.Tensor, target: torch.Tensor) -> float:
@@ -89,10 +130,21 @@ class PPO:
                 gae.set_keys(terminated=self._CUT_TERMINATED, done=self._CUT_DONE)
         loss_actor, loss_critic = heads if heads is not None else (actor, critic)
         self.critic_head = loss_critic
+        if cfg.minibatch_over == "steps":
+            students = [m for m in (actor, critic, trunk) if m is not None]
+            recurrent = [type(sub).__name__ for m in students for sub in m.modules() if isinstance(sub, _RECURRENT)]
+            if recurrent:
+                raise ValueError(f"minibatch_over='steps' needs a feed-forward student; found {recurrent[0]} "
+                                 "(use minibatch_over='rows')")
+        # with "batch" the advantages come normalised from update(), the loss leaves them as they are
+        normalize_in_loss = cfg.normalize_advantage and cfg.normalize_advantage_over == "minibatch"
         self.loss = ClipPPOLoss(loss_actor, loss_critic, clip_epsilon=cfg.clip_epsilon, clip_value=cfg.clip_value,
                                 entropy_bonus=cfg.entropy_coef > 0, entropy_coeff=cfg.entropy_coef,
-                                critic_coeff=cfg.value_coef, normalize_advantage=cfg.normalize_advantage,
-                                loss_critic_type="l2")
+                                # the official l2 loss is ½·max((V−R)², (V_clip−R)²), times value_coef
+                                # (0.25 overall, spec §7.3); TorchRL's "l2" has no ½
+                                critic_coeff=cfg.value_coef * (0.5 if cfg.value_loss == "l2" else 1.0),
+                                normalize_advantage=normalize_in_loss,
+                                loss_critic_type=cfg.value_loss)
         if params is None:
             seen, params = set(), []
             modules = [actor, critic] + ([trunk] if trunk is not None else [])
@@ -149,21 +201,33 @@ class PPO:
         nxt.set(self._CUT_DONE, cut | nxt.get("done"))
 
     def update(self, batch: TensorDictBase, step: bool = True) -> dict[str, float]:
-        """``epochs`` passes over ``minibatches`` groups of whole rows; returns mean losses.
+        """``epochs`` passes over ``minibatches`` random groups; returns mean losses.
 
-        Call :meth:`advantages` first. With ``step=False`` gradients are computed and
-        discarded (the official code's ``discard_grad``).
+        ``batch`` is ``[N, T]`` with :meth:`advantages` already run on it. The groups are of
+        whole rows (``minibatch_over="rows"``: ``[N / minibatches, T]``, the loss in
+        recurrent mode) or of single steps (``"steps"``: ``[N·T / minibatches]``, drawn
+        afresh every epoch). With ``step=False`` gradients are computed and discarded (the
+        official code's ``discard_grad``). ``batch`` itself is not modified.
         """
         cfg = self.cfg
-        n = batch.shape[0]
+        data = batch
+        if cfg.normalize_advantage and cfg.normalize_advantage_over == "batch":
+            adv = batch.get(self.loss.tensor_keys.advantage)
+            data = batch.clone(False)  # shallow: the caller's advantages stay raw (the scores may read them)
+            data.set(self.loss.tensor_keys.advantage, (adv - adv.mean()) / (adv.std() + 1e-5))
+        if cfg.minibatch_over == "steps":
+            data = data.reshape(-1)  # [N*T]: GAE has already run on the [N, T] layout
+        n = data.shape[0]
         if n % cfg.minibatches:
-            raise ValueError(f"{n} rows cannot be split into {cfg.minibatches} minibatches")
+            unit = "rows" if cfg.minibatch_over == "rows" else "steps"
+            raise ValueError(f"{n} {unit} cannot be split into {cfg.minibatches} minibatches")
         sums: dict[str, float] = {}
         count = 0
         for _ in range(cfg.epochs):
             for rows in torch.randperm(n).chunk(cfg.minibatches):
-                minibatch = batch[rows]
-                with set_recurrent_mode(True):
+                minibatch = data[rows]
+                # recurrent mode only for whole rows; a flat batch of steps has no time axis
+                with set_recurrent_mode(cfg.minibatch_over == "rows"):
                     if self.trunk is not None:
                         minibatch = self.trunk(minibatch)
                     out = self.loss(minibatch)
