@@ -59,6 +59,12 @@ def at(rows: list[tuple[int, float]], update: int) -> float | None:
     return before[-1] if before else None
 
 
+def window_mean(rows: list[tuple[int, float]], update: int, window: int = 25) -> float | None:
+    """Mean over the updates in ``(update - window, update]`` (the weighted metrics are noisy)."""
+    vals = [v for s, v in rows if update - window < s <= update]
+    return sum(vals) / len(vals) if vals else None
+
+
 def fmt(v: float | None, digits: int = 2) -> str:
     return "–" if v is None else f"{v:.{digits}f}"
 
@@ -83,12 +89,12 @@ def report(args: argparse.Namespace) -> None:
             print(f"| {maze} | " + " | ".join(vals) + " |")
     marks = sorted({0, *range(0, args.updates + 1, max(args.updates // 10, 1))})
     for name in COMPLEXITY:
-        print(f"\n{name} (replay-probability weighted)")
+        print(f"\n{name} (replay-probability weighted; mean over the 25 updates up to each mark)")
         print("| algo | " + " | ".join(str(u) for u in marks) + " |")
         print("|---|" + "---:|" * len(marks))
         for algo, d in dirs.items():
             rows = read_scalar(d, name)
-            print(f"| {algo} | " + " | ".join(fmt(at(rows, u), 1) for u in marks) + " |")
+            print(f"| {algo} | " + " | ".join(fmt(window_mean(rows, u), 1) for u in marks) + " |")
     for algo, d in dirs.items():
         cycle = read_scalar(d, "time/cycle_s")
         steps = read_scalar(d, "time/env_steps_per_s")
@@ -106,18 +112,33 @@ def plot(dirs: dict[str, Path], args: argparse.Namespace) -> None:
     except ImportError:
         print("(matplotlib missing: no figure)")
         return
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    titles = ("buffer-weighted walls", "buffer-weighted shortest path", "held-out solved rate")
+    import numpy as np
+
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    titles = ("buffer-weighted walls", "buffer-weighted shortest path", "held-out solved rate (mean of 12)")
+    ylabels = ("walls per level", "steps", "solved rate")
     names = (*COMPLEXITY, "eval/mean/solved_rate")
-    for ax, title, name in zip(axes, titles, names, strict=True):
-        for algo, d in dirs.items():
+    window = 25  # the weighted metrics follow the few top-ranked levels: smooth over 25 updates
+    for ax, title, ylabel, name in zip(axes, titles, ylabels, names, strict=True):
+        for i, (algo, d) in enumerate(dirs.items()):
             rows = read_scalar(d, name)
-            if rows:
-                ax.plot([s for s, _ in rows], [v for _, v in rows], label=algo, marker="o" if "eval" in name else None)
+            if not rows:
+                continue
+            x, y = np.array([s for s, _ in rows]), np.array([v for _, v in rows])
+            colour = f"C{i}"
+            if "eval" in name:
+                ax.plot(x, y, label=algo, marker="o", color=colour)
+                continue
+            ax.plot(x, y, color=colour, alpha=0.15, linewidth=0.6)
+            if len(y) >= window:
+                smooth = np.convolve(y, np.ones(window) / window, mode="valid")
+                ax.plot(x[window - 1:], smooth, color=colour, label=f"{algo} ({window}-update mean)")
         ax.set_title(title)
         ax.set_xlabel("PPO updates")
+        ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
-    axes[0].legend()
+    axes[0].legend(fontsize=8)
+    axes[2].legend(fontsize=8)
     fig.suptitle(f"maze, paper config, seed {args.seed}")
     fig.tight_layout()
     path = ROOT / "docs" / "figures" / "learning_maze_complexity.png"
