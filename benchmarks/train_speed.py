@@ -1,11 +1,14 @@
-"""Seconds per PPO update of the maze recipe (paper config), ACCEL vs TRACED, same run.
+"""Seconds per PPO update of a recipe (paper config), ACCEL vs TRACED, same run.
 
+``--domain maze`` (default): the maze recipe, 16 envs x 256 steps; ``--domain bipedal``:
+the BipedalWalker recipe, 4 envs x 2048 steps (``--workers`` as its ``env.workers``).
 The buffer is pre-filled with random-scored new levels, so the timing is the steady state
 of the curriculum (replay + PPO update + children, and the exploration cycles between
 updates) rather than the warm-up, which has no PPO updates at all. Env steps/s counts every
 student step (replay, children and exploration rollouts).
 
     python benchmarks/train_speed.py [--updates 20] [--algos accel traced] [--threads 1]
+    python benchmarks/train_speed.py --domain bipedal --updates 3 --warmup 1
 """
 
 from __future__ import annotations
@@ -18,16 +21,24 @@ from pathlib import Path
 import torch
 from omegaconf import OmegaConf
 
+from traced_rl.train.bipedal import build_bipedal_run
 from traced_rl.train.maze import build_maze_run
 
-CONFIG = Path(__file__).resolve().parents[1] / "recipes" / "config" / "traced_maze.yaml"
+CONFIGS = Path(__file__).resolve().parents[1] / "recipes" / "config"
+DOMAINS = {"maze": ("traced_maze.yaml", build_maze_run, "paper maze config (16 envs x 256 steps)"),
+           "bipedal": ("traced_bipedal.yaml", build_bipedal_run, "paper BipedalWalker config (4 envs x 2048 steps)")}
 
 
-def seconds_per_update(algo: str, updates: int, warmup: int, overrides: dict) -> tuple[float, float]:
-    cfg = OmegaConf.to_container(OmegaConf.load(CONFIG), resolve=False)
+def seconds_per_update(algo: str, updates: int, warmup: int, overrides: dict,
+                       domain: str = "maze") -> tuple[float, float]:
+    """Seconds per PPO update and env steps/s; ``overrides``: ``{group: {key: value}}``."""
+    config, build, _ = DOMAINS[domain]
+    cfg = OmegaConf.to_container(OmegaConf.load(CONFIGS / config), resolve=False)
     cfg.pop("hydra")
-    cfg.update(algo=algo, **overrides)
-    run = build_maze_run(cfg)
+    cfg.update(algo=algo)
+    for group, values in overrides.items():
+        cfg[group].update(values)
+    run = build(cfg)
     buf = run.buffer
     gen = torch.Generator().manual_seed(0)
     buf.insert_batch(run.generator.sample(buf.capacity), torch.rand(buf.capacity, generator=gen))
@@ -48,15 +59,18 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=2)
     parser.add_argument("--algos", nargs="+", default=["accel", "traced"])
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--domain", choices=sorted(DOMAINS), default="maze")
+    parser.add_argument("--workers", type=int, default=0, help="bipedal: env.workers (0: one process)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    overrides = {"env": {"workers": args.workers}} if args.domain == "bipedal" else {}
     print(f"machine: {platform.machine()}, {torch.get_num_threads()} thread(s), torch {torch.__version__}; "
-          f"paper maze config (16 envs x 256 steps), {args.updates} timed PPO updates after {args.warmup}")
+          f"{DOMAINS[args.domain][2]}, {args.updates} timed PPO updates after {args.warmup}")
     print("| algo | s per PPO update | env steps/s |")
     print("|---|---:|---:|")
     base = None
     for algo in args.algos:
-        spu, sps = seconds_per_update(algo, args.updates, args.warmup, {})
+        spu, sps = seconds_per_update(algo, args.updates, args.warmup, overrides, args.domain)
         base = base or spu
         print(f"| {algo} | {spu:.2f} ({spu / base:.2f}x) | {sps:,.0f} |")
 

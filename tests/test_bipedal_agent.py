@@ -18,14 +18,8 @@ from traced_rl.agents.bipedal import BipedalAgentConfig, make_bipedal_agent
 from traced_rl.agents.ppo import BIPEDAL_PPO, PPO, PPOConfig
 from traced_rl.envs.transforms import ReturnScaling
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    # tiny MLP matmuls: with another process on the cores, 2 intra-op threads are ~40x slower
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+# tiny MLP matmuls: with another process on the cores, 2 intra-op threads are ~40x slower
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 class ToyEnv(EnvBase):

@@ -36,3 +36,21 @@ def test_evaluate_suite_keys_ranges_and_leaves_the_rng_alone():
     assert again == out  # deterministic given the seed
     with pytest.raises(ValueError, match="episodes"):
         evaluate_suite(agent.actor, suite, episodes=0)
+
+
+def test_evaluate_suite_on_bipedal_terrains_gymnasium_and_ours():
+    from traced_rl.agents.bipedal import make_bipedal_agent
+    from traced_rl.envs.bipedal import get_terrain
+
+    torch.manual_seed(0)
+    agent = make_bipedal_agent()
+    suite = {"BipedalWalker-v3": get_terrain("BipedalWalker-v3"), "Stump": get_terrain("Stump")}
+    state, threads = torch.get_rng_state(), torch.get_num_threads()
+    out = evaluate_suite(agent.actor, suite, episodes=2, seed=1)
+    assert torch.equal(state, torch.get_rng_state()) and torch.get_num_threads() == threads
+    assert set(out) == {f"{m}/{k}" for m in [*suite, "mean"] for k in ("solved_rate", "mean_return", "mean_length")}
+    # an untrained walker: nothing solved (return > 230), raw returns (a fall costs -100)
+    assert out["BipedalWalker-v3/solved_rate"] == 0.0 and out["Stump/solved_rate"] == 0.0
+    assert -200 < out["Stump/mean_return"] < 50 and out["Stump/mean_length"] <= 2000
+    assert out["BipedalWalker-v3/mean_length"] <= 1600
+    assert evaluate_suite(agent.actor, suite, episodes=2, seed=1) == out  # deterministic given the seed

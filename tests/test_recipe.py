@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import torch
 
-RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "traced_maze.py"
+from .recipes import assert_fails_before_any_work, recipe_config, run_recipe
+
 TINY = ["collector.num_envs=4", "collector.rollout_length=16", "level_buffer.capacity=8", "env.size=9",
         "env.max_steps=12", "env.max_walls=10", "agent.hidden_size=32", "agent.heads=[16]", "loss.epochs=1",
         "level_buffer.num_parents=2", "eval.interval=0", "logger.backend=none", "scores.atpl_background=false",
@@ -17,11 +17,7 @@ TINY = ["collector.num_envs=4", "collector.rollout_length=16", "level_buffer.cap
 
 
 def recipe(*overrides: str, check: bool = True) -> subprocess.CompletedProcess:
-    out = subprocess.run([sys.executable, str(RECIPE), *TINY, *overrides], capture_output=True, text=True,
-                         timeout=300)
-    if check and out.returncode != 0:
-        raise AssertionError(out.stderr[-3000:])
-    return out
+    return run_recipe("traced_maze", *TINY, *overrides, check=check)
 
 
 def params(run_dir: Path) -> dict[str, torch.Tensor]:
@@ -56,10 +52,7 @@ def test_resume_from_another_config_is_refused(tmp_path):
 @pytest.mark.parametrize("override,message", [("nosuchkey=1", "nosuchkey"), ("env.sizee=9", "sizee"),
                                               ("algo=ppo", "algo must be one of")])
 def test_bad_config_fails_before_any_work(override, message, tmp_path):
-    out = recipe(override, "updates=2", f"hydra.run.dir={tmp_path / 'bad'}", check=False)
-    assert out.returncode != 0
-    assert message in out.stderr
-    assert not (tmp_path / "bad" / "checkpoint.pt").exists()
+    assert_fails_before_any_work("traced_maze", *TINY, override, message=message, run_dir=tmp_path / "bad")
 
 
 def test_pictures_of_the_top_buffer_levels(tmp_path):
@@ -74,16 +67,11 @@ def test_pictures_of_the_top_buffer_levels(tmp_path):
 
 
 def test_evaluation_does_not_disturb_training():
-    from omegaconf import OmegaConf
-
     from traced_rl.envs.maze import get_maze
     from traced_rl.eval import evaluate_suite
     from traced_rl.train.maze import build_maze_run
 
-    base = OmegaConf.load(RECIPE.parent / "config" / "traced_maze.yaml")
-    base.merge_with(OmegaConf.from_dotlist([*TINY, "algo=traced"]))
-    cfg = OmegaConf.to_container(base, resolve=False)
-    cfg.pop("hydra")
+    cfg = tiny_config("algo=traced")
     suite = {"Maze": get_maze("Maze")}
 
     def train(with_eval: bool):
@@ -101,13 +89,7 @@ def test_evaluation_does_not_disturb_training():
 
 
 def tiny_config(*overrides: str) -> dict:
-    from omegaconf import OmegaConf
-
-    base = OmegaConf.load(RECIPE.parent / "config" / "traced_maze.yaml")
-    base.merge_with(OmegaConf.from_dotlist([*TINY, *overrides]))
-    cfg = OmegaConf.to_container(base, resolve=False)
-    cfg.pop("hydra")
-    return cfg
+    return recipe_config("traced_maze", *TINY, *overrides)
 
 
 @pytest.mark.parametrize("preset,heads,bootstrap,reduction", [("paper", (32, 32), True, "mean"),

@@ -23,11 +23,13 @@ from __future__ import annotations
 
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from traced_rl.agents.ppo import PPO
@@ -41,6 +43,8 @@ __all__ = ["ALGORITHMS", "AlgorithmSpec", "UEDLoop"]
 
 @dataclass(frozen=True)
 class AlgorithmSpec:
+    # "clutter": the domain's full random distribution (maze walls, BipedalWalker FULL
+    # ranges); "empty": its simplest levels (empty rooms, EASY terrain)
     generator: str  # "clutter" | "empty"
     buffer: bool
     editor: bool
@@ -84,11 +88,20 @@ class UEDLoop:
         regret: the :class:`RegretScore` (its ``alpha`` must match the algorithm's).
         rollout_length: T.
         num_parents: levels edited per replay cycle (4 in the paper).
+        return_key: the reward that episode returns are summed from, for ``train/`` metrics and
+            the reference edit selection (``("next", "reward_raw")`` behind a
+            :class:`~traced_rl.envs.transforms.ReturnScaling`: returns in the env's units).
+        solved_threshold: an episode is solved iff its return exceeds this (0 mazes, 230 BipedalWalker).
+        buffer_metrics: ``buffer -> {name: float}``, more ``level_buffer/`` metrics every cycle.
+
+    ``env`` may have a batch of several dims (a ``ParallelEnv`` of ``[workers, envs]``): its
+    slots are numbered row-major, and rollouts are flattened to ``[num_envs, T]``.
     """
 
     def __init__(self, env, actor, ppo: PPO, *, algo: str, generator, editor=None,
                  buffer: LevelBuffer | None = None, regret: RegretScore, rollout_length: int = 256,
-                 num_parents: int = 4):
+                 num_parents: int = 4, return_key: NestedKey = ("next", "reward"), solved_threshold: float = 0.0,
+                 buffer_metrics: Callable[[LevelBuffer], dict[str, float]] | None = None):
         if algo not in ALGORITHMS:
             raise ValueError(f"unknown algo {algo!r}; choose from {sorted(ALGORITHMS)}")
         self.spec = spec = ALGORITHMS[algo]
@@ -104,7 +117,8 @@ class UEDLoop:
         self.env, self.actor, self.ppo = env, actor, ppo
         self.generator, self.editor, self.buffer, self.regret = generator, editor, buffer, regret
         self.rollout_length, self.num_parents = rollout_length, num_parents
-        self.num_envs = env.batch_size[0]
+        self.return_key, self.solved_threshold, self.buffer_metrics = return_key, float(solved_threshold), buffer_metrics
+        self.num_envs = env.batch_size.numel()
         if spec.editor and self.num_envs % num_parents:
             raise ValueError(f"num_envs ({self.num_envs}) must be a multiple of num_parents ({num_parents})")
         self.counters = LoopCounters()
@@ -126,6 +140,8 @@ class UEDLoop:
             with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):  # TorchRL's default: the mode
                 batch = self.env.rollout(self.rollout_length, self.actor, tensordict=td,
                                          break_when_any_done=False, auto_reset=False)
+            if batch.batch_dims > 2:  # [W, E, T] from a ParallelEnv
+                batch = batch.reshape(self.num_envs, self.rollout_length)
         self.counters.env_steps += batch.numel()
         return batch
 
@@ -159,6 +175,8 @@ class UEDLoop:
             metrics.update({f"level_buffer/{k}": v for k, v in self.buffer.stats().items()})
             # cumulative: replay decisions, levels inserted / rejected / evicted / replaced by children
             metrics.update({f"level_buffer/{k}": float(v) for k, v in self.buffer.counters.items()})
+            if self.buffer_metrics is not None:
+                metrics.update({f"level_buffer/{k}": v for k, v in self.buffer_metrics(self.buffer).items()})
         metrics.update({f"time/{k}_s": v for k, v in self._seconds.items()})
         return metrics
 
@@ -230,28 +248,26 @@ class UEDLoop:
         self.counters.edit_cycles += 1
         return {"teacher/children": float(which.numel()), "teacher/children_placed": float((placed >= 0).sum())}
 
-    @staticmethod
-    def _episode_metrics(batch: TensorDictBase) -> dict[str, float]:
-        """Returns, lengths and solved rate of the training batch's complete episodes."""
+    def _episode_metrics(self, batch: TensorDictBase) -> dict[str, float]:
+        """Returns (of ``return_key``), lengths and solved rate of the training batch's complete episodes."""
         ep = find_episodes(batch)
         done = ep.complete
         if not bool(done.any()):
             return {"train/episodes": 0.0}
-        returns = ep.sum(batch["next", "reward"].squeeze(-1))[done]
+        returns = ep.sum(batch[self.return_key].squeeze(-1))[done]
         return {"train/episodes": float(done.sum()), "train/episode_return": float(returns.mean()),
-                "train/solved_rate": float((returns > 0).float().mean()),
+                "train/solved_rate": float((returns > self.solved_threshold).float().mean()),
                 "train/episode_length": float(ep.length[done].float().mean())}
 
     @staticmethod
     def _extras(scores: TensorDictBase) -> dict[str, torch.Tensor]:
         return {"max_return": scores["max_return"]} if "max_return" in scores.keys() else {}
 
-    @staticmethod
-    def _rollout_stats(batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+    def _rollout_stats(self, batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         """Per env row: mean return of its complete episodes (0 if none) and mean |R − V|
-        over the rollout (spec §3.1)."""
+        over the rollout (spec §3.1; the official code's returns are the monitor's, raw)."""
         ep = find_episodes(batch)
-        returns = ep.sum(batch["next", "reward"].squeeze(-1))
+        returns = ep.sum(batch[self.return_key].squeeze(-1))
         n = batch.shape[0]
         total = torch.zeros(n).index_add_(0, ep.row, torch.where(ep.complete, returns, 0.0))
         count = torch.zeros(n).index_add_(0, ep.row, ep.complete.float())

@@ -1,5 +1,10 @@
 """Evaluation: zero-shot solved rates on the held-out suites (more tooling comes with issue 7)."""
 
-from traced_rl.eval.heldout import evaluate_maze, evaluate_suite, first_episode_stats
+from traced_rl.eval.heldout import (
+    evaluate_entry,
+    evaluate_maze,
+    evaluate_suite,
+    first_episode_stats,
+)
 
-__all__ = ["evaluate_maze", "evaluate_suite", "first_episode_stats"]
+__all__ = ["evaluate_entry", "evaluate_maze", "evaluate_suite", "first_episode_stats"]

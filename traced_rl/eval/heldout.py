@@ -1,10 +1,17 @@
-"""Zero-shot evaluation on the held-out maze suites (spec §8).
+"""Zero-shot evaluation on the held-out suites, mazes and BipedalWalker terrains (spec §8).
 
-``evaluate_suite(actor, "minigrid", episodes=10)`` runs ``episodes`` episodes of every maze
-of the suite, one per env slot of a fresh env of that maze's size, and returns per maze
-the solved rate (return > 0: the goal was reached), the mean return and the mean length,
-plus their means over the suite. Stochastic policy by default (as the official code),
-deterministic on request.
+``evaluate_suite(actor, "minigrid", episodes=10)`` runs ``episodes`` episodes of every entry
+of the suite, one per env slot of a fresh env made by the entry, and returns per entry the
+solved rate (return > the entry's ``solved_threshold``: 0 for mazes, i.e. the goal was
+reached; 230 for BipedalWalker), the mean return and the mean length, plus their means
+over the suite. Stochastic policy by default (as the official code), deterministic on
+request.
+
+An entry is anything with ``make_env(num_envs, device=, seed=)``, ``max_steps`` and, for
+level envs, ``levels(n, seed)``: a :class:`~traced_rl.envs.maze.HeldOutMaze` or a
+:class:`~traced_rl.envs.bipedal.HeldOutTerrain`. Entries without levels (gymnasium's own
+``BipedalWalker-v3`` / ``BipedalWalkerHardcore-v3``: ``is_gymnasium``) are reset without.
+Returns are the env's raw rewards: the eval envs carry no reward scaling.
 
 It never disturbs training: its envs are new (their own level slots and recurrent
 states, through ``env_transforms``), and the global torch RNG is restored afterwards.
@@ -13,15 +20,16 @@ states, through ``env_transforms``), and the global torch RNG is restored afterw
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
 from torchrl.envs import Compose, InitTracker, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from traced_rl.envs.maze.suite import HeldOutMaze, load_suite
+from traced_rl.envs.suites import load_suite
 
-__all__ = ["evaluate_maze", "evaluate_suite", "first_episode_stats"]
+__all__ = ["evaluate_entry", "evaluate_maze", "evaluate_suite", "first_episode_stats"]
 
 
 def first_episode_stats(batch: TensorDictBase) -> dict[str, torch.Tensor]:
@@ -41,45 +49,59 @@ def first_episode_stats(batch: TensorDictBase) -> dict[str, torch.Tensor]:
     return {"return": torch.where(ended, ret, 0.0), "length": (first + 1).float(), "ended": ended}
 
 
-def evaluate_maze(actor, maze: HeldOutMaze, episodes: int, *, seed: int = 0, deterministic: bool = False,
-                  env_transforms: Callable[[], list] | None = None, device: str | torch.device = "cpu") -> dict:
-    """Evaluate ``actor`` on ``episodes`` episodes of one held-out maze.
+def _has_levels(entry: Any) -> bool:
+    return callable(getattr(entry, "levels", None)) and not getattr(entry, "is_gymnasium", False)
+
+
+def evaluate_entry(actor, entry: Any, episodes: int, *, seed: int = 0, deterministic: bool = False,
+                   env_transforms: Callable[[], list] | None = None, device: str | torch.device = "cpu") -> dict:
+    """Evaluate ``actor`` on ``episodes`` episodes of one held-out entry (maze or terrain).
 
     Args:
         env_transforms: returns extra env transforms (e.g. ``[agent.primer()]`` for an LSTM
             student); ``InitTracker`` is always added.
     """
-    env = TransformedEnv(maze.make_env(episodes, device=device, seed=seed),
+    env = TransformedEnv(entry.make_env(episodes, device=device, seed=seed),
                          Compose(InitTracker(), *(env_transforms() if env_transforms else [])))
-    td = env.reset(levels=maze.levels(episodes, seed=seed))
-    mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
-    with torch.no_grad(), set_exploration_type(mode):
-        batch = env.rollout(maze.max_steps, actor, tensordict=td, auto_reset=False,
-                            break_when_any_done=False, break_when_all_done=True)
+    try:
+        td = env.reset(levels=entry.levels(episodes, seed=seed)) if _has_levels(entry) else env.reset()
+        mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+        with torch.no_grad(), set_exploration_type(mode):
+            batch = env.rollout(entry.max_steps, actor, tensordict=td, auto_reset=False,
+                                break_when_any_done=False, break_when_all_done=True)
+    finally:
+        threads = torch.get_num_threads()
+        env.close()
+        torch.set_num_threads(threads)  # closing a TorchRL batched env raises the thread count
     stats = first_episode_stats(batch.cpu())
-    solved = stats["ended"] & (stats["return"] > 0)
+    solved = stats["ended"] & (stats["return"] > getattr(entry, "solved_threshold", 0.0))
     return {"solved_rate": float(solved.float().mean()), "mean_return": float(stats["return"].mean()),
             "mean_length": float(stats["length"].mean())}
 
 
-def evaluate_suite(actor, suite: str | dict[str, HeldOutMaze] = "minigrid", episodes: int = 10, *, seed: int = 0,
+#: the maze name of :func:`evaluate_entry` (kept for callers of the maze-only version)
+evaluate_maze = evaluate_entry
+
+
+def evaluate_suite(actor, suite: str | dict[str, Any] = "minigrid", episodes: int = 10, *, seed: int = 0,
                    deterministic: bool = False, env_transforms: Callable[[], list] | None = None,
                    device: str | torch.device = "cpu") -> dict[str, float]:
-    """Evaluate on every maze of a suite; keys ``<maze>/solved_rate`` etc. and ``mean/...``.
+    """Evaluate on every entry of a suite (a name of :func:`traced_rl.envs.suites.load_suite`
+    or a ``{name: entry}`` dict); keys ``<name>/solved_rate`` etc. and ``mean/...``.
 
     The global torch RNG state is the same after the call as before it.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    mazes = load_suite(suite) if isinstance(suite, str) else suite
+    entries = load_suite(suite) if isinstance(suite, str) else suite
     out: dict[str, float] = {}
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        for name, maze in mazes.items():
-            for key, value in evaluate_maze(actor, maze, episodes, seed=seed, deterministic=deterministic,
-                                            env_transforms=env_transforms, device=device).items():
+        for name, entry in entries.items():
+            for key, value in evaluate_entry(actor, entry, episodes, seed=seed, deterministic=deterministic,
+                                             env_transforms=env_transforms, device=device).items():
                 out[f"{name}/{key}"] = value
     for key in ("solved_rate", "mean_return", "mean_length"):
-        values = [out[f"{name}/{key}"] for name in mazes]
+        values = [out[f"{name}/{key}"] for name in entries]
         out[f"mean/{key}"] = sum(values) / len(values)
     return out

@@ -19,6 +19,7 @@ Protocol (``torch.multiprocessing`` queues; tensors travel through shared memory
 from __future__ import annotations
 
 import itertools
+import signal
 import threading
 from concurrent.futures import Future
 from typing import Any
@@ -33,6 +34,9 @@ def _serve(model: torch.nn.Module, config: dict[str, Any], num_threads: int, job
     """Child process main loop."""
     from traced_rl.scoring.atpl import TransitionPredictionLoss
 
+    # a terminal's Ctrl-C reaches the whole process group: the parent decides (the recipes
+    # finish the cycle and checkpoint, which needs this process alive); it stops us with "stop"
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     torch.set_num_threads(num_threads)
     module = TransitionPredictionLoss(model, **config, background=False)
     training_error: BaseException | None = None

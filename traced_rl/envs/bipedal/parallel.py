@@ -25,7 +25,9 @@ the gain needs idle cores.
 from __future__ import annotations
 
 import os
+import signal
 import time
+from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
@@ -37,6 +39,21 @@ from traced_rl.envs.bipedal.level import FULL_HIGH, FULL_LOW, NUM_PARAMS, Bipeda
 from traced_rl.envs.bipedal.walker import MAX_EPISODE_STEPS
 
 __all__ = ["ParallelBipedalEnv", "make_parallel_bipedal_env"]
+
+
+@dataclass(frozen=True)
+class _WorkerEnv:
+    """Picklable worker-env constructor: in a worker process (not the one that built the
+    ``ParallelEnv``, which also calls it for the specs) SIGINT is ignored, since a terminal's
+    Ctrl-C reaches the whole process group and the main process decides what to do (the
+    recipes finish the cycle and checkpoint, which needs the workers alive)."""
+
+    main_pid: int
+
+    def __call__(self, **kwargs) -> BipedalLevelEnv:
+        if os.getpid() != self.main_pid:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        return BipedalLevelEnv(**kwargs)
 
 
 class ParallelBipedalEnv(ParallelEnv):
@@ -60,8 +77,8 @@ class ParallelBipedalEnv(ParallelEnv):
             }
             for w in range(num_workers)
         ]
-        super().__init__(num_workers, BipedalLevelEnv, create_env_kwargs=kwargs, mp_start_method=mp_start_method,
-                         use_buffers=use_buffers)
+        super().__init__(num_workers, _WorkerEnv(os.getpid()), create_env_kwargs=kwargs,
+                         mp_start_method=mp_start_method, use_buffers=use_buffers)
         self.envs_per_worker = envs_per_worker
         self._next_level_id = num_workers * envs_per_worker
 

@@ -80,21 +80,23 @@ class HeldOutTerrain:
         seeds = draw_seeds(n, torch.Generator().manual_seed(int(seed)))
         return BipedalLevel.from_params(torch.tensor(self.params).expand(n, -1), seeds)
 
-    def make_env(self, num_envs: int = 1, *, seed: int | None = None) -> EnvBase:
+    def make_env(self, num_envs: int = 1, *, seed: int | None = None,
+                 device: torch.device | str = "cpu") -> EnvBase:
         """A TorchRL env for evaluation, batch ``[num_envs]``, new terrain every episode.
 
         Ours: a :class:`BipedalLevelEnv` with ``resample_seeds=True`` and this terrain loaded
         in every slot (seeds from ``seed``). Gymnasium's: a ``SerialEnv`` of ``GymEnv``
-        (gymnasium's terrain RNG, seeded by ``env.set_seed(seed)``).
+        (gymnasium's terrain RNG, seeded by ``env.set_seed(seed)``). Outputs on ``device``
+        (the simulation runs on the CPU).
         """
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         if self.params is None:
-            env = SerialEnv(num_envs, _GymFactory(self.env_id))
+            env = SerialEnv(num_envs, _GymFactory(self.env_id), device=device)
             if seed is not None:
                 env.set_seed(int(seed))
             return env
-        env = BipedalLevelEnv(num_envs, max_steps=self.max_steps, resample_seeds=True, seed=seed)
+        env = BipedalLevelEnv(num_envs, max_steps=self.max_steps, resample_seeds=True, seed=seed, device=device)
         env.reset(levels=self.levels(num_envs, 0 if seed is None else int(seed)))
         return env
 

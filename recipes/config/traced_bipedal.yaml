@@ -1,0 +1,79 @@
+# TRACED and its baselines on BipedalWalker: the paper's hyperparameters are the defaults
+# (spec §0, bipedal column; paper appendix, hyperparameter table).
+# python recipes/traced_bipedal.py algo=accel updates=200 seed=3
+algo: traced          # dr | plr | accel | accel_atpl | traced_no_atpl | traced
+preset: paper         # paper | reference: the level buffer's switches (docs/curriculum.md) and every
+                      # null below (bootstrap, reduction) follow the paper or the official code
+updates: 10000        # PPO updates (replay cycles; DR: every cycle)
+seed: 0
+device: cpu
+threads: 1            # torch intra-op threads; 1 is fastest on 2-core machines
+resume: null          # a run dir to continue
+
+env:
+  max_steps: 2000     # TimeLimit of the training levels
+  workers: 0          # 0: every env in this process (BipedalLevelEnv); >= 2: that many worker processes
+  num_edits: 3        # ACCEL editor (ACCEL family); new levels: EASY (ACCEL family) | FULL ranges (dr, plr)
+  return_scaling: true  # rewards over the running std of the discounted return (official VecNormalize)
+
+collector:
+  num_envs: 4
+  rollout_length: 2048
+
+agent:
+  hidden: [64, 64]    # actor and critic MLPs (tanh)
+
+loss:                 # flat minibatches of steps and batch-wide advantage normalisation are fixed
+  gamma: 0.99
+  lmbda: 0.9
+  epochs: 5
+  minibatches: 32     # of steps: 4 x 2048 / 32 = 256 each
+  clip_epsilon: 0.2
+  clip_value: null    # no value clipping ...
+  value_loss: smooth_l1  # ... and a Huber value loss, as the official code without clipping
+  value_coef: 0.5
+  entropy_coef: 1.0e-3
+  bootstrap: null     # bootstrap V(next) at time limits and rollout ends; null: paper true, reference false (spec §7.3)
+
+optim:
+  lr: 3.0e-4
+  adam_eps: 1.0e-5
+  max_grad_norm: 0.5
+
+level_buffer:
+  capacity: 1000
+  temperature: 0.1
+  staleness_coef: 0.5
+  replay_prob: 0.9
+  min_fill: 0.5
+  num_parents: 4      # levels edited per replay cycle: 4 parents x 1 child each with 4 envs (spec §3.1)
+
+scores:
+  value_score: pvl    # pvl | maxmc | value_l1 | entropy
+  alpha: 1.5          # ATPL weight (used by accel_atpl and traced; the official JSON has 1.0)
+  beta: 0.6           # Co-Learnability weight (used by traced_no_atpl and traced; the official JSON has 1.0)
+  reduction: null     # mean | episode_sum; null: paper mean, reference episode_sum (spec §1.4)
+  atpl_background: process   # false | thread | process
+  atpl_bfloat16: false
+
+eval:
+  interval: 100       # PPO updates between evaluations (the official test_interval); 0 = off
+  episodes: 10
+  suite: bipedal
+  terrains: null      # a list of the suite's terrain names to evaluate on; null: all six
+  deterministic: false
+
+logger:
+  backend: csv        # wandb | csv | none
+  mode: offline       # wandb: offline | online
+  project: traced-rl
+
+checkpoint:
+  interval: 1000      # PPO updates between checkpoints; 0 = only at the end
+
+hydra:
+  job:
+    chdir: false
+  run:
+    dir: runs/bipedal_${algo}_seed${seed}_${now:%Y%m%d-%H%M%S}
+  output_subdir: hydra

@@ -1,0 +1,178 @@
+"""Factories for the BipedalWalker recipe (``recipes/traced_bipedal.py``).
+
+``build_bipedal_run(cfg)`` turns the recipe's config (the groups of
+``recipes/config/traced_bipedal.yaml``, the same as the maze recipe's) into:
+
+* the training env: ``BipedalLevelEnv(num_envs)`` in this process (``env.workers=0``) or
+  ``make_parallel_bipedal_env(workers, num_envs / workers)``, with
+  :class:`~traced_rl.envs.transforms.ReturnScaling` (``env.return_scaling``, the official
+  code's return normalisation: PPO, GAE and the scores see scaled rewards; episode
+  returns and ``train/solved_rate`` use the raw ones, ``("next", "reward_raw")``);
+* the student (MLPs 64-64, diagonal Gaussian) and the one PPO, flat minibatches of steps
+  (:data:`~traced_rl.agents.ppo.BIPEDAL_PPO`'s fixed choices);
+* EASY new levels for the ACCEL family, FULL ones for DR / PLR⊥ (the loop's ``"empty"`` /
+  ``"clutter"``), the editor (3 edits), the level buffer, PVL + α·ATPL with a
+  :class:`~traced_rl.scoring.VectorTransitionModel` (MSE on ``"observation"``), and the loop
+  (solved = raw return > 230, ``level_buffer/band_*`` every cycle).
+
+Checkpoints are :mod:`traced_rl.train.checkpoint`'s; this run adds the return scaling's
+running statistics to them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+from torchrl.envs import TransformedEnv
+
+from traced_rl.agents.bipedal import BipedalAgent, BipedalAgentConfig, make_bipedal_agent
+from traced_rl.agents.ppo import BIPEDAL_PPO
+from traced_rl.curriculum import LevelBuffer
+from traced_rl.curriculum.loop import UEDLoop
+from traced_rl.envs.bipedal import (
+    ACTION_DIM,
+    BAND_NAMES,
+    OBS_DIM,
+    BipedalEditor,
+    BipedalLevelEnv,
+    ParallelBipedalEnv,
+    make_generator,
+    make_parallel_bipedal_env,
+)
+from traced_rl.envs.bipedal.suite import SOLVED_THRESHOLD
+from traced_rl.envs.transforms import ReturnScaling
+from traced_rl.scoring import VectorTransitionModel
+from traced_rl.train import common
+from traced_rl.train.common import UEDRun, algorithm_spec, make_level_buffer, make_ppo, make_regret
+
+__all__ = ["BipedalRun", "PRESET_DEFAULTS", "GENERATORS", "resolve_preset", "build_bipedal_run",
+           "band_proportions", "eval_suite"]
+
+#: what ``preset`` decides outside the level buffer (a ``null`` in the config takes these)
+PRESET_DEFAULTS = {
+    "paper": {("loss", "bootstrap"): True, ("scores", "reduction"): "mean"},
+    "reference": {("loss", "bootstrap"): False, ("scores", "reduction"): "episode_sum"},
+}
+#: the loop's generator names -> BipedalWalker generators (spec §6.1 modes)
+GENERATORS = {"clutter": "full", "empty": "easy"}
+#: what the feed-forward student's PPO fixes (not config keys)
+_FIXED_PPO = {"minibatch_over": BIPEDAL_PPO.minibatch_over,
+              "normalize_advantage_over": BIPEDAL_PPO.normalize_advantage_over}
+
+
+@dataclass
+class BipedalRun(UEDRun):
+    agent: BipedalAgent
+    editor: BipedalEditor | None
+    return_scaling: ReturnScaling | None = None
+
+    @property
+    def policy_module(self) -> nn.Module:
+        return self.agent.module
+
+    def env_rng(self) -> torch.Generator | None:
+        # the workers of a ParallelEnv keep theirs; training never draws from it anyway
+        # (levels come in at every reset and replay their own seeds)
+        base = self.env.base_env
+        return base._rng if isinstance(base, BipedalLevelEnv) else None
+
+    def extra_state(self) -> dict[str, Any]:
+        return {"return_scaling": self.return_scaling.state_dict() if self.return_scaling is not None else None}
+
+    def load_extra_state(self, state: dict[str, Any]) -> None:
+        if self.return_scaling is not None:
+            self.return_scaling.load_state_dict(state["return_scaling"])
+
+    def close(self) -> None:
+        super().close()
+        if not self.env.is_closed:
+            self.env.close()
+
+
+def resolve_preset(cfg: dict) -> dict:
+    """A copy of ``cfg`` with every ``null`` that the preset decides filled in."""
+    return common.resolve_preset(cfg, PRESET_DEFAULTS)
+
+
+def band_proportions(buffer: LevelBuffer) -> dict[str, float]:
+    """Fraction of the buffer's levels in each difficulty band (spec §6.5): ``band_easy``,
+    ``band_moderate``, ``band_challenging``; ``{}`` for an empty buffer. Unweighted: every
+    stored level counts once, as the paper's curriculum-progression table."""
+    valid = buffer.sampler.valid
+    bands = buffer.sampler.extras.get("difficulty_band")
+    if bands is None or not bool(valid.any()):
+        return {}
+    bands = bands[valid]
+    return {f"band_{name.lower()}": float((bands == i).float().mean()) for i, name in enumerate(BAND_NAMES)}
+
+
+def _check(cfg: dict, spec) -> None:
+    """The cross-key rules, checked before anything is built (no ATPL or env process yet)."""
+    n, workers, parents = cfg["collector"]["num_envs"], cfg["env"]["workers"], cfg["level_buffer"]["num_parents"]
+    if workers != 0 and (workers < 2 or n % workers):
+        raise ValueError(f"env.workers must be 0 (one process) or >= 2 dividing collector.num_envs ({n}), "
+                         f"got {workers}")
+    if workers and torch.device(cfg["device"]).type != "cpu":
+        raise ValueError(f"env.workers >= 2 runs on the CPU only, got device {cfg['device']!r}")
+    if spec.editor and n % parents:
+        raise ValueError(f"collector.num_envs ({n}) must be a multiple of level_buffer.num_parents ({parents})")
+
+
+def _make_env(cfg: dict, seed: int, device) -> BipedalLevelEnv | ParallelBipedalEnv:
+    n, workers, max_steps = cfg["collector"]["num_envs"], cfg["env"]["workers"], cfg["env"]["max_steps"]
+    if workers == 0:
+        return BipedalLevelEnv(n, max_steps=max_steps, seed=seed, device=device)
+    return make_parallel_bipedal_env(workers, n // workers, max_steps=max_steps, seed=seed)
+
+
+def build_bipedal_run(cfg: dict) -> BipedalRun:
+    """Everything a BipedalWalker run needs, from the recipe config (a ``dict``).
+
+    ``null`` values of ``loss.bootstrap`` and ``scores.reduction`` follow ``preset``
+    (:data:`PRESET_DEFAULTS`). Bad values raise ``ValueError`` naming the key, before any
+    env process starts.
+    """
+    cfg = resolve_preset(cfg)
+    algo = cfg["algo"]
+    spec = algorithm_spec(algo)
+    seed, device = int(cfg["seed"]), cfg["device"]
+    e, c, lb = cfg["env"], cfg["collector"], cfg["level_buffer"]
+    _check(cfg, spec)
+    torch.manual_seed(seed)
+    agent = make_bipedal_agent(BipedalAgentConfig(obs_dim=OBS_DIM, action_dim=ACTION_DIM,
+                                                  hidden=tuple(cfg["agent"]["hidden"])), device=device)
+    ppo = make_ppo(agent.actor, agent.critic, cfg["loss"], cfg["optim"], **_FIXED_PPO)
+    generator = make_generator(GENERATORS[spec.generator], seed=seed + 1, device=device)
+    editor = BipedalEditor(num_edits=e["num_edits"], seed=seed + 2, device=device) if spec.editor else None
+    buffer = make_level_buffer(cfg, spec, seed + 3)
+    regret = make_regret(cfg, spec, lambda: VectorTransitionModel(OBS_DIM, ACTION_DIM).to(device),
+                         obs_key="observation")
+    scaling = ReturnScaling() if e["return_scaling"] else None
+    # the env last: whatever can reject the config has run before any walker or worker exists
+    env = TransformedEnv(_make_env(cfg, seed, device))
+    if scaling is not None:
+        env.append_transform(scaling)
+    loop = UEDLoop(env, agent.actor, ppo, algo=algo, generator=generator, editor=editor, buffer=buffer,
+                   regret=regret, rollout_length=c["rollout_length"], num_parents=lb["num_parents"],
+                   return_key=("next", scaling.raw_key) if scaling is not None else ("next", "reward"),
+                   solved_threshold=SOLVED_THRESHOLD, buffer_metrics=band_proportions)
+    return BipedalRun(dict(cfg), env, agent, ppo, generator, editor, buffer, regret, loop, scaling)
+
+
+def eval_suite(cfg: dict) -> dict:
+    """The held-out entries the recipe evaluates on: ``eval.suite``, restricted to
+    ``eval.terrains`` when given (``ValueError`` naming ``eval.terrains`` for unknown names)."""
+    from traced_rl.envs.suites import load_suite
+
+    suite = load_suite(cfg["eval"]["suite"])
+    names = cfg["eval"].get("terrains")
+    if names is None:
+        return suite
+    unknown = [n for n in names if n not in suite]
+    if unknown or not names:
+        got = f"unknown names {unknown}" if unknown else "an empty list"
+        raise ValueError(f"eval.terrains must be a non-empty list of names from {list(suite)}; got {got}")
+    return {n: suite[n] for n in names}

@@ -1,0 +1,123 @@
+"""What every domain's run shares: the run record, presets and the curriculum factories.
+
+A recipe's config has the groups ``env``, ``collector``, ``agent``, ``loss``, ``optim``,
+``level_buffer``, ``scores``, ``eval``, ``logger`` and ``checkpoint``. The domain modules
+(:mod:`traced_rl.train.maze`, :mod:`traced_rl.train.bipedal`) build the env, the student
+and the generators; the PPO, the level buffer and the regret score come from here, so
+that ``loss`` / ``optim`` / ``level_buffer`` / ``scores`` mean the same in every recipe.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from traced_rl.agents.ppo import PPO, PPOConfig
+from traced_rl.curriculum import CurriculumConfig, LevelBuffer
+from traced_rl.curriculum.loop import ALGORITHMS, AlgorithmSpec, UEDLoop
+from traced_rl.scoring import RegretScore, TransitionPredictionLoss, make_score
+
+__all__ = ["UEDRun", "resolve_preset", "algorithm_spec", "make_ppo", "make_level_buffer", "make_regret"]
+
+
+@dataclass
+class UEDRun:
+    """Everything one training run holds (what :mod:`traced_rl.train.checkpoint` saves).
+
+    Domains subclass it to say where the student's parameters and the env's generator are
+    (:attr:`policy_module`, :meth:`env_rng`) and what else changes during a run
+    (:meth:`extra_state`).
+    """
+
+    cfg: dict
+    env: Any
+    agent: Any
+    ppo: PPO
+    generator: Any
+    editor: Any | None
+    buffer: LevelBuffer | None
+    regret: RegretScore
+    loop: UEDLoop
+
+    @property
+    def transition(self) -> TransitionPredictionLoss | None:
+        return self.regret.transition
+
+    @property
+    def policy_module(self) -> nn.Module:
+        """The module whose ``state_dict`` holds every student parameter."""
+        raise NotImplementedError
+
+    def env_rng(self) -> torch.Generator | None:
+        """The training env's own generator, if it has one in this process."""
+        return None
+
+    def extra_state(self) -> dict[str, Any]:
+        """Domain state beyond the common one (saved under these keys)."""
+        return {}
+
+    def load_extra_state(self, state: dict[str, Any]) -> None:
+        return
+
+    def close(self) -> None:
+        if self.transition is not None:
+            self.transition.close()
+
+
+def resolve_preset(cfg: dict, defaults: dict[str, dict[tuple[str, str], Any]]) -> dict:
+    """A copy of ``cfg`` with every ``null`` that ``defaults[cfg["preset"]]`` decides filled in.
+
+    ``defaults`` maps a preset name to ``{(group, key): value}``.
+    """
+    preset = cfg["preset"]
+    if preset not in defaults:
+        raise ValueError(f"preset must be one of {sorted(defaults)}, got {preset!r}")
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in cfg.items()}
+    for (group, key), value in defaults[preset].items():
+        if out[group].get(key) is None:
+            out[group][key] = value
+    return out
+
+
+def algorithm_spec(algo: str) -> AlgorithmSpec:
+    if algo not in ALGORITHMS:
+        raise ValueError(f"algo must be one of {sorted(ALGORITHMS)}, got {algo!r}")
+    return ALGORITHMS[algo]
+
+
+def make_ppo(actor, critic, loss: dict, optim: dict, **fixed) -> PPO:
+    """The PPO of a recipe: every key of the ``loss`` and ``optim`` groups is a
+    :class:`PPOConfig` field; ``fixed`` holds what the domain decides (and the trunk / heads
+    of a shared-trunk student, passed on to :class:`PPO`)."""
+    ppo_kwargs = {k: fixed.pop(k) for k in ("trunk", "heads") if k in fixed}
+    config = PPOConfig(**{**loss, "bootstrap": bool(loss["bootstrap"])}, **optim, **fixed)
+    return PPO(actor, critic, config, **ppo_kwargs)
+
+
+def make_level_buffer(cfg: dict, spec: AlgorithmSpec, seed: int) -> LevelBuffer | None:
+    """The level buffer of ``cfg["level_buffer"]`` (β from ``scores.beta`` where the algorithm uses CL)."""
+    if not spec.buffer:
+        return None
+    lb = cfg["level_buffer"]
+    return LevelBuffer(CurriculumConfig(
+        capacity=lb["capacity"], temperature=lb["temperature"], staleness_coef=lb["staleness_coef"],
+        beta=cfg["scores"]["beta"] if spec.beta else 0.0, replay_prob=lb["replay_prob"], min_fill=lb["min_fill"],
+        preset=cfg["preset"]), seed=seed)
+
+
+def make_regret(cfg: dict, spec: AlgorithmSpec, make_model: Callable[[], nn.Module], *,
+                obs_key: str) -> RegretScore:
+    """``value score + α·ATPL`` from ``cfg["scores"]``; ``make_model()`` builds the transition
+    model on its device, called only when the algorithm has ATPL (its init draws from the
+    global torch RNG)."""
+    s = cfg["scores"]
+    transition = None
+    if spec.alpha:
+        transition = TransitionPredictionLoss(make_model(), obs_key=obs_key, background=s["atpl_background"] or False,
+                                              autocast_dtype=torch.bfloat16 if s["atpl_bfloat16"] else None)
+    return RegretScore(make_score(s["value_score"]), transition, alpha=s["alpha"] if spec.alpha else 0.0,
+                       reduction=s["reduction"])
