@@ -21,13 +21,14 @@ Under ``set_exploration_type(ExplorationType.RANDOM)`` the actor samples; otherw
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
 from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
 from torch import nn
 from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
+
+from traced_rl.agents.nets import tanh_mlp
 
 __all__ = ["BipedalAgentConfig", "BipedalAgent", "make_bipedal_agent"]
 
@@ -58,22 +59,6 @@ class BipedalAgentConfig:
         if not math.isfinite(self.log_std_init):
             raise ValueError(f"log_std_init must be finite, got {self.log_std_init}")
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
-
-
-def _mlp(in_size: int, hidden: Sequence[int], out: int, out_gain: float) -> nn.Sequential:
-    """``[*B, in_size] -> [*B, out]``: Tanh hidden layers (orthogonal √2), a linear output
-    (orthogonal ``out_gain``), zero biases everywhere."""
-    layers: list[nn.Module] = []
-    for size in hidden:
-        linear = nn.Linear(in_size, size)
-        nn.init.orthogonal_(linear.weight, gain=math.sqrt(2))
-        nn.init.zeros_(linear.bias)
-        layers += [linear, nn.Tanh()]
-        in_size = size
-    final = nn.Linear(in_size, out)
-    nn.init.orthogonal_(final.weight, gain=out_gain)
-    nn.init.zeros_(final.bias)
-    return nn.Sequential(*layers, final)
 
 
 @dataclass
@@ -107,12 +92,12 @@ def make_bipedal_agent(cfg: BipedalAgentConfig | None = None, device: torch.devi
     """Build the BipedalWalker actor-critic (no env transform needed: it is feed-forward)."""
     cfg = cfg or BipedalAgentConfig()
     policy_net = nn.Sequential(
-        _mlp(cfg.obs_dim, cfg.hidden, cfg.action_dim, cfg.policy_out_gain),
+        tanh_mlp(cfg.obs_dim, cfg.hidden, cfg.action_dim, cfg.policy_out_gain),
         # exp(log_std) with no practical floor (the official std is exp(log_std), unbounded)
         AddStateIndependentNormalScale(cfg.action_dim, scale_mapping="exp", scale_lb=1e-12,
                                        init_value=cfg.log_std_init),
     ).to(device)
-    value_net = _mlp(cfg.obs_dim, cfg.hidden, 1, cfg.critic_out_gain).to(device)
+    value_net = tanh_mlp(cfg.obs_dim, cfg.hidden, 1, cfg.critic_out_gain).to(device)
     actor = ProbabilisticActor(
         TensorDictModule(policy_net, in_keys=["observation"], out_keys=["loc", "scale"]),
         in_keys=["loc", "scale"], out_keys=["action"],

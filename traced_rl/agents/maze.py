@@ -21,8 +21,6 @@ whole ``[N, T]`` sequences for PPO and GAE.
 
 from __future__ import annotations
 
-import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -38,6 +36,7 @@ from torch import nn
 from torchrl.modules import ActorValueOperator, LSTMModule, ProbabilisticActor, ValueOperator
 
 from traced_rl.agents.lstm import ResetLSTMModule
+from traced_rl.agents.nets import tanh_mlp
 
 __all__ = ["MazeAgentConfig", "MazeEncoder", "MazeAgent", "MazeActorStep", "make_maze_agent"]
 
@@ -85,20 +84,6 @@ class MazeEncoder(nn.Module):
         x = torch.relu(self.conv(x).flatten(1))
         d = self.direction(nn.functional.one_hot(direction.reshape(-1).long(), 4).float())
         return torch.cat([x, d], -1).reshape(*lead, -1)
-
-
-def _head(in_size: int, hidden: Sequence[int], out: int, out_gain: float) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    for size in hidden:
-        linear = nn.Linear(in_size, size)
-        nn.init.orthogonal_(linear.weight, gain=math.sqrt(2))
-        nn.init.zeros_(linear.bias)
-        layers += [linear, nn.Tanh()]
-        in_size = size
-    final = nn.Linear(in_size, out)
-    nn.init.orthogonal_(final.weight, gain=out_gain)
-    nn.init.zeros_(final.bias)
-    return nn.Sequential(*layers, final)
 
 
 class MazeActorStep(TensorDictModuleBase):
@@ -189,9 +174,9 @@ def make_maze_agent(cfg: MazeAgentConfig | None = None, device: torch.device | s
         else:
             nn.init.zeros_(param)
     common = TensorDictSequential(encoder, lstm)
-    policy = TensorDictModule(_head(cfg.hidden_size, cfg.heads, cfg.num_actions, 0.01),
+    policy = TensorDictModule(tanh_mlp(cfg.hidden_size, cfg.heads, cfg.num_actions, 0.01),
                               in_keys=["features"], out_keys=["logits"])
-    value = ValueOperator(_head(cfg.hidden_size, cfg.heads, 1, 1.0), in_keys=["features"])
+    value = ValueOperator(tanh_mlp(cfg.hidden_size, cfg.heads, 1, 1.0), in_keys=["features"])
     operator = ActorValueOperator(common, policy, value).to(device)
     def categorical(module):
         return ProbabilisticActor(module, in_keys=["logits"], out_keys=["action"],

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import torch
 
+from traced_rl.envs._rng import make_rng
 from traced_rl.envs.bipedal.level import (
     EASY_HIGH,
     EASY_LOW,
@@ -40,17 +41,6 @@ SEED_HIGH = 2**32
 _STAIR_STEPS = NUM_PARAMS - 1
 
 
-def _make_rng(seed: int | None, generator: torch.Generator | None, device) -> torch.Generator:
-    if generator is not None:
-        return generator
-    rng = torch.Generator(device=device)
-    if seed is None:
-        rng.seed()
-    else:
-        rng.manual_seed(int(seed))
-    return rng
-
-
 def draw_seeds(n: int, rng: torch.Generator, device=None) -> torch.Tensor:
     """``n`` fresh terrain seeds, ``int64[n]`` uniform in ``[0, 2**32)``."""
     return torch.randint(0, SEED_HIGH, (n,), generator=rng, dtype=torch.int64, device=device)
@@ -64,7 +54,7 @@ class _UniformGenerator:
 
     def __init__(self, *, seed: int | None = None, generator: torch.Generator | None = None, device="cpu"):
         self.device = torch.device(device)
-        self.rng = _make_rng(seed, generator, self.device)
+        self.rng = make_rng(seed, generator, self.device)
 
     def sample(self, n: int) -> BipedalLevel:
         """``n`` new levels, ``BipedalLevel[n]``."""
@@ -116,7 +106,7 @@ class BipedalEditor:
             raise ValueError(f"num_edits must be >= 1, got {num_edits}")
         self.num_edits = num_edits
         self.device = torch.device(device)
-        self.rng = _make_rng(seed, generator, self.device)
+        self.rng = make_rng(seed, generator, self.device)
 
     def mutate(self, levels: BipedalLevel) -> BipedalLevel:
         """Edited copies of ``levels`` (``BipedalLevel[n]`` in, ``BipedalLevel[n]`` out)."""

@@ -19,20 +19,10 @@ from __future__ import annotations
 
 import torch
 
+from traced_rl.envs._rng import make_rng
 from traced_rl.envs.maze.level import MazeLevel
 
 __all__ = ["EmptyRoomGenerator", "ClutterGenerator", "MazeEditor", "make_generator"]
-
-
-def _make_rng(seed: int | None, generator: torch.Generator | None, device) -> torch.Generator:
-    if generator is not None:
-        return generator
-    rng = torch.Generator(device=device)
-    if seed is None:
-        rng.seed()
-    else:
-        rng.manual_seed(int(seed))
-    return rng
 
 
 def pick_cells(allowed: torch.Tensor, rng: torch.Generator) -> torch.Tensor:
@@ -67,7 +57,7 @@ class _Sampler:
         if self.height < 3 or self.width < 3 or (self.height - 2) * (self.width - 2) < 2:
             raise ValueError(f"size {self.height}x{self.width} leaves fewer than 2 interior cells")
         self.device = torch.device(device)
-        self.rng = _make_rng(seed, generator, self.device)
+        self.rng = make_rng(seed, generator, self.device)
         self.reject_unsolvable = reject_unsolvable
         if max_tries < 1:
             raise ValueError(f"max_tries must be >= 1, got {max_tries}")
@@ -188,7 +178,7 @@ class MazeEditor:
         self.num_edits = num_edits
         self.reject_unsolvable = reject_unsolvable
         self.max_tries = max_tries
-        self.rng = _make_rng(seed, generator, torch.device(device))
+        self.rng = make_rng(seed, generator, torch.device(device))
 
     def mutate(self, levels: MazeLevel) -> MazeLevel:
         """Edited copies of ``levels`` (``MazeLevel[n]`` in, ``MazeLevel[n]`` out)."""
