@@ -1,4 +1,4 @@
-"""Evaluation: zero-shot solved rates on the held-out suites (more tooling comes with issue 7)."""
+"""Evaluation: zero-shot solved rates on the held-out suites, rliable aggregates (``aggregate.py``)."""
 
 from traced_rl.eval.heldout import (
     evaluate_entry,
