@@ -29,8 +29,8 @@ from traced_rl.train.checkpoint import (
 )
 from traced_rl.train.common import UEDRun, algorithm_spec, make_level_buffer, make_ppo, make_regret
 
-__all__ = ["MazeRun", "PRESET_DEFAULTS", "resolve_preset", "build_maze_run", "run_state", "load_run_state", "save_checkpoint", "load_checkpoint",
-           "RESUME_IGNORED_KEYS"]
+__all__ = ["MazeRun", "PRESET_DEFAULTS", "resolve_preset", "build_maze_run", "run_state", "load_run_state",
+           "save_checkpoint", "load_checkpoint", "RESUME_IGNORED_KEYS"]
 
 
 @dataclass
