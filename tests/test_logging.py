@@ -19,13 +19,15 @@ def test_wandb_runs_offline_without_network(tmp_path, monkeypatch):
     monkeypatch.setenv("WANDB_SILENT", "true")
     logger = make_logger("wandb", tmp_path / "run", config={"algo": "traced"})
     try:
-        assert type(logger).__name__ == "WandbLogger"
+        assert type(logger.wandb).__name__ == "WandbLogger"
         assert logger.experiment.settings.mode in ("offline", "dryrun")  # wandb's name for offline
         logger.log_scalar("eval/mean/solved_rate", 0.5, step=1)
         assert logger.experiment.config["algo"] == "traced"
     finally:
         logger.experiment.finish()
     assert list((tmp_path / "run" / "wandb").glob("offline-run-*"))
+    # the CSV copy the report reads
+    assert (tmp_path / "run" / "metrics" / "scalars" / "eval" / "mean" / "solved_rate.csv").read_text() == "1,0.5\n"
 
 
 def test_wandb_failure_falls_back_to_csv_with_a_warning(tmp_path, monkeypatch):

@@ -70,6 +70,7 @@ logger:
 
 checkpoint:
   interval: 1000      # PPO updates between checkpoints; 0 = only at the end
+  keep: true          # also archive checkpoints/update_<N>.pt (student + level buffer) at each: what eval reads
 
 hydra:
   job:

@@ -65,6 +65,8 @@ _FIXED_PPO = {"minibatch_over": BIPEDAL_PPO.minibatch_over,
 
 @dataclass
 class BipedalRun(UEDRun):
+    domain = "bipedal"
+
     agent: BipedalAgent
     editor: BipedalEditor | None
     return_scaling: ReturnScaling | None = None

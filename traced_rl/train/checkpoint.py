@@ -6,6 +6,12 @@ the level generator's and the editor's ``.rng``), the level buffer, the transiti
 and its optimizer, and what the domain adds (:meth:`UEDRun.extra_state`, e.g. the return
 scaling's running statistics). ``save_checkpoint`` writes atomically; ``load_checkpoint``
 refuses a checkpoint from another config, naming the keys.
+
+Beside the one resume checkpoint (``run_dir/checkpoint.pt``, overwritten), a run archives a
+*snapshot* at every checkpoint interval: ``run_dir/checkpoints/update_<N>.pt`` with the
+domain, the resolved config, the update count, the student's parameters and the level
+buffer. Snapshots are what ``python -m traced_rl.eval --checkpoint N`` evaluates and what the
+report's level galleries draw; they are a few MB each and cannot resume a run.
 """
 
 from __future__ import annotations
@@ -19,10 +25,13 @@ import torch
 
 from traced_rl.train.common import UEDRun
 
-__all__ = ["RESUME_IGNORED_KEYS", "run_state", "load_run_state", "save_checkpoint", "load_checkpoint"]
+__all__ = ["RESUME_IGNORED_KEYS", "SNAPSHOT_DIR", "run_state", "load_run_state", "save_checkpoint", "load_checkpoint",
+           "snapshot_path", "save_snapshot"]
 
 #: config keys that may differ between a checkpoint and the run that resumes it
 RESUME_IGNORED_KEYS = ("updates", "resume", "eval", "logger", "checkpoint", "threads", "device")
+#: the folder of a run dir that holds its snapshots
+SNAPSHOT_DIR = "checkpoints"
 
 
 def run_state(run: UEDRun) -> dict[str, Any]:
@@ -75,19 +84,37 @@ def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def save_checkpoint(path: str | Path, run: UEDRun, cfg: dict) -> Path:
-    """Write ``{"config", "state"}`` to ``path`` atomically (temp file + rename)."""
+def _atomic_save(obj: Any, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     os.close(fd)
     try:
-        torch.save({"config": _comparable(cfg), "state": run_state(run)}, tmp)
-        os.replace(tmp, path)  # atomic on POSIX: a crash leaves the previous checkpoint intact
+        torch.save(obj, tmp)
+        os.replace(tmp, path)  # atomic on POSIX: a crash leaves the previous file intact
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
     return path
+
+
+def save_checkpoint(path: str | Path, run: UEDRun, cfg: dict) -> Path:
+    """Write ``{"config", "state", "domain", "updates"}`` to ``path`` atomically (temp file + rename)."""
+    return _atomic_save({"config": _comparable(cfg), "state": run_state(run), "domain": run.domain,
+                         "updates": run.ppo.num_updates}, path)
+
+
+def snapshot_path(run_dir: str | Path, updates: int) -> Path:
+    return Path(run_dir) / SNAPSHOT_DIR / f"update_{updates:06d}.pt"
+
+
+def save_snapshot(run_dir: str | Path, run: UEDRun) -> Path:
+    """Archive the student and the level buffer at this update (``checkpoints/update_<N>.pt``)."""
+    updates = run.ppo.num_updates
+    return _atomic_save({"domain": run.domain, "config": {k: v for k, v in run.cfg.items() if k != "hydra"},
+                         "updates": updates, "agent": run.policy_module.state_dict(),
+                         "buffer": run.buffer.state_dict() if run.buffer is not None else None},
+                        snapshot_path(run_dir, updates))
 
 
 def load_checkpoint(path: str | Path, cfg: dict) -> dict[str, Any]:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from torch import nn
@@ -32,6 +32,9 @@ class UEDRun:
     (:attr:`policy_module`, :meth:`env_rng`) and what else changes during a run
     (:meth:`extra_state`).
     """
+
+    #: the domain's name (``"maze"``, ``"bipedal"``), saved in checkpoints and snapshots
+    domain: ClassVar[str] = ""
 
     cfg: dict
     env: Any

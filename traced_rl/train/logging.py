@@ -5,7 +5,7 @@ from __future__ import annotations
 import warnings
 from pathlib import Path
 
-__all__ = ["make_logger", "NullLogger", "log_top_levels"]
+__all__ = ["make_logger", "NullLogger", "WandbCSVLogger", "log_top_levels"]
 
 
 class NullLogger:
@@ -15,12 +15,29 @@ class NullLogger:
         return
 
 
+class WandbCSVLogger:
+    """W&B and, beside it, the CSV copy in ``metrics/`` that ``python -m traced_rl.report``
+    reads back (W&B's offline files are not meant to be read by other programs)."""
+
+    def __init__(self, wandb_logger, csv_logger) -> None:
+        self.wandb, self.csv = wandb_logger, csv_logger
+
+    @property
+    def experiment(self):
+        return self.wandb.experiment
+
+    def log_scalar(self, name: str, value: float, step: int | None = None) -> None:
+        self.wandb.log_scalar(name, value, step=step)
+        self.csv.log_scalar(name, value, step=step)
+
+
 def make_logger(backend: str, run_dir: str | Path, *, mode: str = "offline", project: str = "traced-rl",
                 config: dict | None = None):
     """A TorchRL logger with ``log_scalar(name, value, step)``.
 
-    ``wandb`` runs offline unless ``mode="online"`` (no network needed); if it cannot start,
-    training goes on with the CSV logger and a warning.
+    ``wandb`` runs offline unless ``mode="online"`` (no network needed) and always keeps the
+    CSV copy too (:class:`WandbCSVLogger`); if W&B cannot start, training goes on with the
+    CSV logger alone and a warning.
     """
     run_dir = Path(run_dir)
     if backend == "none":
@@ -36,8 +53,9 @@ def make_logger(backend: str, run_dir: str | Path, *, mode: str = "offline", pro
             from torchrl.record.loggers import WandbLogger
 
             # log_env_packages=False: no pip freeze in every run's config
-            return WandbLogger(exp_name=run_dir.name, save_dir=str(run_dir), project=project, offline=mode == "offline",
-                               config=config or {}, log_env_packages=False)
+            wandb_logger = WandbLogger(exp_name=run_dir.name, save_dir=str(run_dir), project=project,
+                                       offline=mode == "offline", config=config or {}, log_env_packages=False)
+            return WandbCSVLogger(wandb_logger, CSVLogger(exp_name="metrics", log_dir=str(run_dir)))
         except Exception as err:  # noqa: BLE001 - any start-up failure falls back to CSV
             warnings.warn(f"W&B could not start ({err!r}); logging to CSV in {run_dir}", stacklevel=2)
     return CSVLogger(exp_name="metrics", log_dir=str(run_dir))

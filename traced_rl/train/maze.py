@@ -35,6 +35,8 @@ __all__ = ["MazeRun", "PRESET_DEFAULTS", "resolve_preset", "build_maze_run", "ru
 
 @dataclass
 class MazeRun(UEDRun):
+    domain = "maze"
+
     agent: MazeAgent
     editor: MazeEditor | None
 

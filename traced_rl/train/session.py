@@ -7,7 +7,8 @@ Every cycle's metrics (``UEDLoop.cycle``, plus ``time/cycle_s`` and
 ``time/env_steps_per_s``) are logged at step = PPO updates so far. Whenever a cycle takes
 an update: every ``eval.interval`` updates ``evaluate()`` runs and its results are logged
 under ``eval/`` (``time/eval_s``), ``after_update(updates)`` runs (e.g. pictures of the
-buffer), and every ``checkpoint.interval`` updates the run is checkpointed; the run is
+buffer), and every ``checkpoint.interval`` updates the run is checkpointed (and, with
+``checkpoint.keep``, a snapshot archived in ``checkpoints/update_<N>.pt``); the run is
 always checkpointed at the end, also after a signal (which finishes the current cycle).
 """
 
@@ -20,7 +21,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from traced_rl.train.checkpoint import save_checkpoint
+from traced_rl.train.checkpoint import save_checkpoint, save_snapshot
 from traced_rl.train.common import UEDRun
 
 __all__ = ["run_session"]
@@ -32,12 +33,20 @@ def run_session(run: UEDRun, cfg: dict, run_dir: str | Path, logger, *,
     """Train ``run`` until ``cfg["updates"]`` PPO updates (or a signal); returns the checkpoint path.
 
     Args:
-        cfg: the resolved recipe config (reads ``updates``, ``eval.interval``, ``checkpoint.interval``).
-        run_dir: the checkpoint goes to ``run_dir / "checkpoint.pt"``.
+        cfg: the resolved recipe config (reads ``updates``, ``eval.interval``, ``checkpoint.interval``
+            and ``checkpoint.keep``).
+        run_dir: the checkpoint goes to ``run_dir / "checkpoint.pt"``, snapshots to ``run_dir / "checkpoints"``.
         logger: anything with ``log_scalar(name, value, step)``.
     """
     ckpt = Path(run_dir) / "checkpoint.pt"
     eval_every, ckpt_every = cfg["eval"]["interval"], cfg["checkpoint"]["interval"]
+    keep = cfg["checkpoint"].get("keep", True)
+
+    def checkpoint() -> None:
+        save_checkpoint(ckpt, run, cfg)
+        if keep:
+            save_snapshot(run_dir, run)
+
     stop = {"now": False}  # SIGINT / SIGTERM: finish the cycle, checkpoint, return
     previous = {sig: signal.signal(sig, lambda *_: stop.update(now=True)) for sig in (signal.SIGINT, signal.SIGTERM)}
     progress = tqdm(total=cfg["updates"], initial=run.ppo.num_updates, unit="update", dynamic_ncols=True)
@@ -61,10 +70,10 @@ def run_session(run: UEDRun, cfg: dict, run_dir: str | Path, logger, *,
             if after_update is not None and stepped:
                 after_update(updates)
             if ckpt_every and stepped and updates % ckpt_every == 0:
-                save_checkpoint(ckpt, run, cfg)
+                checkpoint()
             progress.update(updates - before)
             progress.set_postfix(steps_per_s=f"{metrics['time/env_steps_per_s']:.0f}")
-        save_checkpoint(ckpt, run, cfg)
+        checkpoint()
     finally:
         progress.close()
         for sig, handler in previous.items():
