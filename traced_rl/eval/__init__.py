@@ -5,6 +5,7 @@ from traced_rl.eval.heldout import (
     evaluate_maze,
     evaluate_suite,
     first_episode_stats,
+    run_episodes,
 )
 
-__all__ = ["evaluate_entry", "evaluate_maze", "evaluate_suite", "first_episode_stats"]
+__all__ = ["run_episodes", "evaluate_entry", "evaluate_maze", "evaluate_suite", "first_episode_stats"]

@@ -29,7 +29,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from traced_rl.envs.suites import load_suite
 
-__all__ = ["evaluate_entry", "evaluate_maze", "evaluate_suite", "first_episode_stats"]
+__all__ = ["run_episodes", "evaluate_entry", "evaluate_maze", "evaluate_suite", "first_episode_stats"]
 
 
 def first_episode_stats(batch: TensorDictBase) -> dict[str, torch.Tensor]:
@@ -53,9 +53,12 @@ def _has_levels(entry: Any) -> bool:
     return callable(getattr(entry, "levels", None)) and not getattr(entry, "is_gymnasium", False)
 
 
-def evaluate_entry(actor, entry: Any, episodes: int, *, seed: int = 0, deterministic: bool = False,
-                   env_transforms: Callable[[], list] | None = None, device: str | torch.device = "cpu") -> dict:
-    """Evaluate ``actor`` on ``episodes`` episodes of one held-out entry (maze or terrain).
+def run_episodes(actor, entry: Any, episodes: int, *, seed: int = 0, deterministic: bool = False,
+                 env_transforms: Callable[[], list] | None = None,
+                 device: str | torch.device = "cpu") -> dict[str, torch.Tensor]:
+    """Play ``episodes`` episodes of one held-out entry (maze or terrain) at once, one per
+    env slot, and return each one's ``return``, ``length`` (``float[episodes]``) and
+    ``solved`` (``bool[episodes]``: ended with a return above the entry's ``solved_threshold``).
 
     Args:
         env_transforms: returns extra env transforms (e.g. ``[agent.primer()]`` for an LSTM
@@ -75,7 +78,15 @@ def evaluate_entry(actor, entry: Any, episodes: int, *, seed: int = 0, determini
         torch.set_num_threads(threads)  # closing a TorchRL batched env raises the thread count
     stats = first_episode_stats(batch.cpu())
     solved = stats["ended"] & (stats["return"] > getattr(entry, "solved_threshold", 0.0))
-    return {"solved_rate": float(solved.float().mean()), "mean_return": float(stats["return"].mean()),
+    return {"return": stats["return"], "length": stats["length"], "solved": solved}
+
+
+def evaluate_entry(actor, entry: Any, episodes: int, *, seed: int = 0, deterministic: bool = False,
+                   env_transforms: Callable[[], list] | None = None, device: str | torch.device = "cpu") -> dict:
+    """Solved rate, mean return and mean length of :func:`run_episodes` (same arguments)."""
+    stats = run_episodes(actor, entry, episodes, seed=seed, deterministic=deterministic,
+                         env_transforms=env_transforms, device=device)
+    return {"solved_rate": float(stats["solved"].float().mean()), "mean_return": float(stats["return"].mean()),
             "mean_length": float(stats["length"].mean())}
 
 

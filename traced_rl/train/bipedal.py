@@ -48,7 +48,7 @@ from traced_rl.scoring import VectorTransitionModel
 from traced_rl.train import common
 from traced_rl.train.common import UEDRun, algorithm_spec, make_level_buffer, make_ppo, make_regret
 
-__all__ = ["BipedalRun", "PRESET_DEFAULTS", "GENERATORS", "resolve_preset", "build_bipedal_run",
+__all__ = ["BipedalRun", "PRESET_DEFAULTS", "GENERATORS", "resolve_preset", "build_bipedal_agent", "build_bipedal_run",
            "band_proportions", "eval_suite"]
 
 #: what ``preset`` decides outside the level buffer (a ``null`` in the config takes these)
@@ -130,6 +130,13 @@ def _make_env(cfg: dict, seed: int, device) -> BipedalLevelEnv | ParallelBipedal
     return make_parallel_bipedal_env(workers, n // workers, max_steps=max_steps, seed=seed)
 
 
+def build_bipedal_agent(cfg: dict) -> BipedalAgent:
+    """The student of a BipedalWalker config (``agent.hidden``), on ``cfg["device"]``; its
+    initial weights come from the global torch RNG."""
+    return make_bipedal_agent(BipedalAgentConfig(obs_dim=OBS_DIM, action_dim=ACTION_DIM,
+                                                 hidden=tuple(cfg["agent"]["hidden"])), device=cfg["device"])
+
+
 def build_bipedal_run(cfg: dict) -> BipedalRun:
     """Everything a BipedalWalker run needs, from the recipe config (a ``dict``).
 
@@ -144,8 +151,7 @@ def build_bipedal_run(cfg: dict) -> BipedalRun:
     e, c, lb = cfg["env"], cfg["collector"], cfg["level_buffer"]
     _check(cfg, spec)
     torch.manual_seed(seed)
-    agent = make_bipedal_agent(BipedalAgentConfig(obs_dim=OBS_DIM, action_dim=ACTION_DIM,
-                                                  hidden=tuple(cfg["agent"]["hidden"])), device=device)
+    agent = build_bipedal_agent(cfg)
     ppo = make_ppo(agent.actor, agent.critic, cfg["loss"], cfg["optim"], **_FIXED_PPO)
     generator = make_generator(GENERATORS[spec.generator], seed=seed + 1, device=device)
     editor = BipedalEditor(num_edits=e["num_edits"], seed=seed + 2, device=device) if spec.editor else None

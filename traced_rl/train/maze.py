@@ -29,7 +29,7 @@ from traced_rl.train.checkpoint import (
 )
 from traced_rl.train.common import UEDRun, algorithm_spec, make_level_buffer, make_ppo, make_regret
 
-__all__ = ["MazeRun", "PRESET_DEFAULTS", "resolve_preset", "build_maze_run", "run_state", "load_run_state",
+__all__ = ["MazeRun", "PRESET_DEFAULTS", "resolve_preset", "build_maze_agent", "build_maze_run", "run_state", "load_run_state",
            "save_checkpoint", "load_checkpoint", "RESUME_IGNORED_KEYS"]
 
 
@@ -60,6 +60,14 @@ def resolve_preset(cfg: dict) -> dict:
     return common.resolve_preset(cfg, PRESET_DEFAULTS)
 
 
+def build_maze_agent(cfg: dict) -> MazeAgent:
+    """The student of a maze config (``agent`` and ``env.view_size``), on ``cfg["device"]``;
+    its initial weights come from the global torch RNG."""
+    cfg = resolve_preset(cfg)
+    return make_maze_agent(MazeAgentConfig(view_size=cfg["env"]["view_size"], hidden_size=cfg["agent"]["hidden_size"],
+                                           heads=tuple(cfg["agent"]["heads"])), device=cfg["device"])
+
+
 def build_maze_run(cfg: dict) -> MazeRun:
     """Everything a maze run needs, from the recipe config (``dict`` or ``DictConfig``).
 
@@ -72,8 +80,7 @@ def build_maze_run(cfg: dict) -> MazeRun:
     seed, device = int(cfg["seed"]), cfg["device"]
     e, c, lb = cfg["env"], cfg["collector"], cfg["level_buffer"]
     torch.manual_seed(seed)
-    agent = make_maze_agent(MazeAgentConfig(view_size=e["view_size"], hidden_size=cfg["agent"]["hidden_size"],
-                                            heads=tuple(cfg["agent"]["heads"])), device=device)
+    agent = build_maze_agent(cfg)
     env = TransformedEnv(MazeEnv(c["num_envs"], e["size"], view_size=e["view_size"], max_steps=e["max_steps"],
                                  device=device, seed=seed),
                          Compose(InitTracker(), agent.primer()))

@@ -293,50 +293,57 @@ def render_episode(
     max_steps: int | None = None,
     tile: int = 16,
     seed: int = 0,
-) -> list[np.ndarray]:
+    with_return: bool = False,
+) -> list[np.ndarray] | tuple[list[np.ndarray], float]:
     """Play one episode in slot ``slot`` of ``env`` and draw every state.
 
     The env is reset (``env.reset()``, which restarts the loaded levels) and stepped with
     ``env.step`` / ``step_mdp`` until the slot's ``("next", "done")`` is set or
     ``max_steps`` steps (default ``env.max_steps``) are taken. All slots step; only
-    ``slot`` is drawn, with its view square tinted.
+    ``slot`` is drawn, with its view square tinted. ``env`` may be a ``TransformedEnv`` of a
+    ``MazeEnv`` (e.g. with the primer a recurrent policy needs).
 
     Args:
         policy: ``TensorDict -> TensorDict`` writing ``"action"`` (TorchRL style); ``None``
             draws uniform actions among left/right/forward from a generator seeded with ``seed``.
+        with_return: also return the slot's summed reward.
 
     Returns:
-        Frames ``uint8[H * tile, W * tile, 3]``, the start state first (``steps + 1`` frames).
+        Frames ``uint8[H * tile, W * tile, 3]``, the start state first (``steps + 1`` frames)
+        (and the return, with ``with_return``).
     """
     from torchrl.envs.utils import step_mdp  # torchrl is heavy; only episodes need it
 
-    if not 0 <= slot < env.num_envs:
-        raise ValueError(f"slot {slot} is out of range for an env with {env.num_envs} slots")
-    max_steps = env.max_steps if max_steps is None else max_steps
+    maze = getattr(env, "base_env", env)
+    if not 0 <= slot < maze.num_envs:
+        raise ValueError(f"slot {slot} is out of range for an env with {maze.num_envs} slots")
+    max_steps = maze.max_steps if max_steps is None else max_steps
     gen = torch.Generator().manual_seed(seed)
-    level = env.levels[slot]
+    level = maze.levels[slot]
 
     def frame() -> np.ndarray:
         return render_level(
-            level, tile=tile, agent_pos=env.agent_pos[slot], agent_dir=env.agent_dir[slot],
-            view_size=env.view_size,
+            level, tile=tile, agent_pos=maze.agent_pos[slot], agent_dir=maze.agent_dir[slot],
+            view_size=maze.view_size,
         )
 
+    ret = 0.0
     with torch.no_grad():
         td = env.reset()
         frames = [frame()]
         for _ in range(max_steps):
             if policy is None:
-                td["action"] = torch.randint(0, 3, (env.num_envs,), generator=gen).to(env.device)
+                td["action"] = torch.randint(0, 3, (maze.num_envs,), generator=gen).to(maze.device)
             else:
                 out = policy(td)
                 td = td if out is None else out  # in-place TensorDictModules may return None
             td = env.step(td)
             frames.append(frame())
+            ret += float(td["next", "reward"][slot].sum())
             if bool(td["next", "done"][slot].any()):
                 break
             td = step_mdp(td)
-    return frames
+    return (frames, ret) if with_return else frames
 
 
 def save_gif(frames: Sequence[np.ndarray], path: str | Path, fps: float = 8) -> Path:

@@ -1,0 +1,219 @@
+"""``python -m traced_rl.eval`` and ``python -m traced_rl.report`` end to end on two tiny runs
+made by the maze recipe; the tables by hand; bad inputs."""
+
+from __future__ import annotations
+
+import csv
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from traced_rl.envs.suites import load_suite
+from traced_rl.eval.cli import COLUMNS, check_runs, evaluate_runs
+from traced_rl.eval.cli import main as eval_main
+from traced_rl.eval.report import emphasise, load_results, make_report, per_env_table
+from traced_rl.eval.report import main as report_main
+from traced_rl.eval.runs import load_run, load_student, read_scalar, top_buffer_levels
+
+from .recipes import run_recipe
+
+pytest.importorskip("rliable")
+iio = pytest.importorskip("imageio.v3")
+
+TINY = ["collector.num_envs=4", "collector.rollout_length=16", "level_buffer.capacity=8", "env.size=9",
+        "env.max_steps=12", "env.max_walls=10", "agent.hidden_size=32", "agent.heads=[16]", "loss.epochs=1",
+        "level_buffer.num_parents=2", "scores.atpl_background=false", "updates=4", "eval.interval=2",
+        "eval.episodes=2", "checkpoint.interval=2", "logger.backend=csv"]
+ENVS = ["SimpleCrossing", "FourRooms"]
+
+
+def module(name: str, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", name, *args], capture_output=True, text=True, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory) -> dict[str, Path]:
+    """Two runs of the recipe: ACCEL and DR, seed 0, 4 updates, snapshots at 2 and 4."""
+    root = tmp_path_factory.mktemp("runs")
+    out = {}
+    for algo in ("accel", "dr"):
+        run_recipe("traced_maze", *TINY, f"algo={algo}", f"hydra.run.dir={root / algo}")
+        out[algo] = root / algo
+    return out
+
+
+@pytest.fixture(scope="module")
+def results(runs, tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("eval") / "results.csv"
+    done = module("traced_rl.eval", str(runs["accel"]), str(runs["dr"]), "--envs", *ENVS, "--episodes", "3",
+                  "--checkpoint", "2", "4", "--out", str(path))
+    assert done.returncode == 0, done.stderr[-3000:]
+    return path
+
+
+def read_csv(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+# ------------------------------------------------------------------ the run dirs
+def test_runs_archive_snapshots_with_student_and_buffer(runs):
+    run = load_run(runs["accel"])
+    assert (run.domain, run.algo, run.seed, run.suite) == ("maze", "accel", 0, "minigrid")
+    assert sorted(run.snapshots) == [2, 4]
+    student = load_student(run, 4)
+    saved = torch.load(runs["accel"] / "checkpoint.pt", weights_only=False)["state"]["agent"]
+    for name, value in student.agent.operator.state_dict().items():  # the latest snapshot = the resume checkpoint
+        torch.testing.assert_close(value, saved[name])
+    levels, weights = top_buffer_levels(run, 4, n=16)
+    assert len(weights) <= 8 and torch.all(weights[:-1] >= weights[1:])  # capacity 8, descending
+    assert top_buffer_levels(load_run(runs["dr"]), 4) is None  # DR keeps no buffer
+    assert [s for s, _ in read_scalar(runs["accel"], "eval/mean/solved_rate")] == [2, 4]
+
+
+# ------------------------------------------------------------------ evaluate
+def test_eval_cli_writes_one_tidy_row_per_episode(results, runs):
+    rows = read_csv(results)
+    assert tuple(rows[0]) == COLUMNS
+    assert len(rows) == 2 * 2 * len(ENVS) * 3  # runs x checkpoints x envs x episodes
+    assert {(r["algo"], r["checkpoint"]) for r in rows} == {("accel", "2"), ("accel", "4"), ("dr", "2"), ("dr", "4")}
+    assert {r["env"] for r in rows} == set(ENVS)
+    assert sorted({r["episode"] for r in rows}) == ["0", "1", "2"]
+    limit = {name: entry.max_steps for name, entry in load_suite("minigrid").items()}
+    for r in rows:
+        assert r["solved"] == str(int(float(r["return"]) > 0))  # maze: solved = return > 0
+        assert float(r["normalized_return"]) == float(r["return"])  # maze returns are in [0, 1] already
+        assert 1 <= int(r["length"]) <= limit[r["env"]] and r["suite"] == "minigrid"
+
+
+def test_eval_is_deterministic_and_each_env_independent_of_the_others(results, runs):
+    run = [load_run(runs["accel"])]
+    one = evaluate_runs(run, "minigrid", 3, checkpoints=[4], envs=["FourRooms"], progress=False)
+    again = evaluate_runs(run, "minigrid", 3, checkpoints=[4], envs=["FourRooms"], progress=False)
+    assert one == again
+    from_cli = [r for r in read_csv(results) if r["algo"] == "accel" and r["checkpoint"] == "4"
+                and r["env"] == "FourRooms"]
+    assert [float(r["return"]) for r in one] == [float(r["return"]) for r in from_cli]
+    assert [r["checkpoint"] for r in evaluate_runs(run, "minigrid", 1, envs=["FourRooms"], progress=False)] == [4]
+
+
+def test_eval_bad_inputs_fail_before_any_episode(runs, tmp_path, capsys):
+    out = tmp_path / "r.csv"
+    cases = [
+        ([str(runs["accel"]), "--checkpoint", "3"], "no checkpoint at 3 PPO updates; it has [2, 4]"),
+        ([str(tmp_path / "nowhere")], "does not exist"),
+        ([str(tmp_path)], "is no run dir"),
+        ([str(runs["accel"]), "--suite", "bipedal"], "'bipedal' is not a maze suite"),
+        ([str(runs["accel"]), str(runs["accel"])], "are both algo 'accel' seed 0"),
+        ([str(runs["accel"]), "--envs", "Atlantis"], "['Atlantis'] are not in suite 'minigrid'"),
+    ]
+    for args, message in cases:
+        assert eval_main([*args, "--episodes", "1", "--out", str(out)]) == 2
+        assert message in capsys.readouterr().err, args
+        assert not out.exists()
+    # a run of another domain beside a maze run (a copy whose snapshots say bipedal)
+    other = tmp_path / "bipedal_run"
+    shutil.copytree(runs["dr"], other)
+    for snap in (other / "checkpoints").glob("*.pt"):
+        saved = torch.load(snap, weights_only=False)
+        torch.save({**saved, "domain": "bipedal"}, snap)
+    with pytest.raises(ValueError, match="different domains"):
+        check_runs([load_run(runs["accel"]), load_run(other)], None)
+
+
+# ------------------------------------------------------------------ report
+def test_report_end_to_end(results, tmp_path):
+    out = tmp_path / "report"
+    done = module("traced_rl.report", str(results), "--out", str(out), "--reps", "100", "--wandb", "offline")
+    assert done.returncode == 0, done.stderr[-3000:]
+    text = (out / "README.md").read_text()
+    for ckpt in (2, 4):
+        section = text.split(f"## Solved rate per env at {ckpt} PPO updates")[1].split("##")[0]
+        table = [line for line in section.splitlines() if line.startswith("|")]
+        assert table[0] == "| env | ACCEL (1 seed) | DR (1 seed) |"
+        assert [line.split(" | ")[0] for line in table[2:]] == [f"| {e}" for e in ENVS] + ["| **mean**"]
+        agg = text.split(f"## Aggregates at {ckpt} PPO updates")[1].split("##")[0]
+        rows = [line for line in agg.splitlines() if line.startswith("| ACCEL") or line.startswith("| DR")]
+        assert len(rows) == 2 and all(len(r.split(" | ")) == 5 for r in rows)
+        assert "P(ACCEL > DR)" in agg
+    pictures = ["aggregates_2.png", "aggregates_4.png", "heldout_vs_updates.png", "complexity.png",
+                "gallery_accel_4.png"]
+    for name in pictures:
+        image = iio.imread(out / name)
+        assert image.ndim == 3 and image.shape[0] >= 150 and image.shape[1] >= 300, (name, image.shape)
+        assert image.std() > 0  # not a blank canvas
+        assert f"]({name})" in text
+    gifs = sorted(p.name for p in out.glob("episode_*.gif"))
+    assert len(gifs) == 4 and all(g.split("_")[1] in ("accel", "dr") for g in gifs)  # 2 algos x the 2 envs
+    frames = iio.imread(out / gifs[0])
+    assert frames.ndim == 4 and frames.shape[0] > 1 and frames.shape[3] == 3
+    assert list((out / "wandb").glob("offline-run-*/run-*.wandb"))  # the W&B report run
+
+
+def synthetic_rows(solved: dict[tuple[str, int, str], list[int]], suite: str = "minigrid") -> list[dict]:
+    rows = []
+    for (algo, seed, env), values in solved.items():
+        for i, v in enumerate(values):
+            rows.append({"algo": algo, "seed": seed, "checkpoint": 10, "env": env, "episode": i, "return": 0.5 * v,
+                         "solved": v, "length": 10, "normalized_return": 0.5 * v, "suite": suite, "run": "missing"})
+    return rows
+
+
+def write(rows: list[dict], path: Path) -> Path:
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
+    return path
+
+
+def test_per_env_table_by_hand():
+    rows = synthetic_rows({("accel", 0, "A"): [1, 0], ("accel", 1, "A"): [1, 1],     # seeds 0.5, 1.0
+                           ("accel", 0, "B"): [0, 0], ("accel", 1, "B"): [1, 0],     # seeds 0.0, 0.5
+                           ("traced", 0, "A"): [1, 1], ("traced", 0, "B"): [0, 1]})  # one seed
+    table = per_env_table(rows)[10]
+    mean, se, n = table["A"]["accel"]
+    assert (mean, n) == (0.75, 2) and se == pytest.approx(np.std([0.5, 1.0], ddof=1) / np.sqrt(2))
+    assert table["B"]["accel"][:1] == (0.25,)
+    assert table["mean"]["accel"][0] == pytest.approx(0.5)  # per-seed env means 0.25 and 0.75
+    assert table["mean"]["accel"][1] == pytest.approx(0.25)  # std([.25, .75], ddof=1) / sqrt(2)
+    assert table["A"]["traced"][0] == 1.0 and np.isnan(table["A"]["traced"][1])  # one seed: no s.e.
+    assert list(table) == ["A", "B", "mean"] and list(table["A"]) == ["traced", "accel"]  # the paper's order
+
+
+def test_emphasise_best_and_second_with_ties():
+    assert emphasise({"a": 0.5, "b": 0.7, "c": 0.6}) == {"b": "best", "c": "second"}
+    assert emphasise({"a": 0.7, "b": 0.7, "c": 0.1}) == {"a": "best", "b": "best", "c": "second"}
+    assert emphasise({"a": 0.2, "b": 0.2}) == {}
+    assert emphasise({"a": 0.2, "b": 0.1}, higher_is_better=False) == {"b": "best", "a": "second"}
+
+
+def test_report_of_a_table_whose_runs_are_gone(tmp_path):
+    rows = synthetic_rows({("accel", 0, "SimpleCrossing"): [1, 0], ("accel", 1, "SimpleCrossing"): [1, 1],
+                           ("traced", 0, "SimpleCrossing"): [1, 1], ("traced", 1, "SimpleCrossing"): [1, 1],
+                           ("dr", 0, "SimpleCrossing"): [0, 0], ("dr", 1, "SimpleCrossing"): [0, 1]})
+    readme = make_report([write(rows, tmp_path / "r.csv")], tmp_path / "report", reps=50, wandb="off")
+    text = readme.read_text()
+    line = next(x for x in text.splitlines() if x.startswith("| SimpleCrossing"))
+    assert line == "| SimpleCrossing | **1.00 ± 0.00** | <u>0.75 ± 0.25</u> | 0.25 ± 0.25 |"  # TRACED, ACCEL, DR
+    assert "run dirs not found" in text and "aggregates_10.png" in text
+
+
+def test_report_bad_inputs(tmp_path, capsys):
+    empty = write([], tmp_path / "empty.csv")
+    assert report_main([str(empty), "--out", str(tmp_path / "out"), "--wandb", "off"]) == 2
+    assert "has no rows" in capsys.readouterr().err
+    (tmp_path / "odd.csv").write_text("algo,seed\naccel,0\n")
+    with pytest.raises(ValueError, match=r"lacks the columns \['checkpoint'"):
+        load_results([tmp_path / "odd.csv"])
+    mixed = synthetic_rows({("accel", 0, "SimpleCrossing"): [1]}) + synthetic_rows({("accel", 0, "Maze"): [1]},
+                                                                                    suite="perfect_maze")
+    with pytest.raises(ValueError, match="mix suites"):
+        load_results([write(mixed, tmp_path / "mixed.csv")])
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        load_results([tmp_path / "nope.csv"])

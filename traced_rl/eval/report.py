@@ -1,0 +1,430 @@
+"""``python -m traced_rl.report``: paper-style tables and figures from evaluation results.
+
+    python -m traced_rl.report results.csv --out report/
+
+reads the table of ``python -m traced_rl.eval`` (``.csv`` / ``.parquet``, one row per
+episode) and, through its ``run`` column, the run dirs' training logs and snapshots, and
+writes ``report/README.md`` with:
+
+* per suite entry, the zero-shot solved rate (mean ± s.e. over seeds) of every algorithm
+  at every evaluated checkpoint, best in bold and second underlined (BipedalWalker: also
+  the mean return);
+* the rliable aggregates (median, IQM, mean, optimality gap with 95% stratified-bootstrap
+  CIs) of the solved rates (BipedalWalker: of the returns / 300), as a table and as
+  ``aggregates.png``, and the probability of improvement between algorithms;
+* ``heldout_vs_updates.png`` (the held-out solved rate logged while training),
+  ``complexity.png`` (buffer-weighted level metrics vs updates: walls and shortest path,
+  or the eight terrain parameters), the difficulty-band table (BipedalWalker),
+  ``gallery_<algo>_<N>.png`` (the highest-priority buffer levels) and
+  ``episode_<algo>_<env>.gif`` (the agent on held-out levels).
+
+With ``--wandb offline`` (the default) or ``online`` the same tables, aggregates and
+figures go to a new W&B run of ``job_type="report"`` under ``report/wandb``
+(see docs/dashboards.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from collections import defaultdict
+from collections.abc import Sequence
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from traced_rl.eval import figures
+from traced_rl.eval.aggregate import METRICS, aggregate, probability_of_improvement, score_matrix
+from traced_rl.eval.cli import COLUMNS
+from traced_rl.eval.runs import (
+    DOMAINS,
+    Domain,
+    load_run,
+    load_student,
+    read_scalar,
+    top_buffer_levels,
+)
+
+__all__ = ["load_results", "algo_order", "per_env_table", "emphasise", "make_report", "main"]
+
+_TYPES = {"seed": int, "checkpoint": int, "episode": int, "return": float, "solved": float, "length": float,
+          "normalized_return": float}
+_ORDER = ("traced", "traced_no_atpl", "accel_atpl", "accel", "plr", "dr")
+_METRIC_NAMES = {"median": "Median", "iqm": "IQM", "mean": "Mean", "optimality_gap": "Optimality gap"}
+_COMPLEXITY = {
+    "maze": {"level_buffer/weighted_num_blocks": ("walls", "walls per level"),
+             "level_buffer/weighted_shortest_path_length": ("shortest path to the goal", "steps")},
+    "bipedal": {f"level_buffer/weighted_{m}": (m.replace("_", " "), "") for m in (
+        "ground_roughness", "pit_gap_low", "pit_gap_high", "stump_height_low", "stump_height_high",
+        "stair_height_low", "stair_height_high", "stair_steps")},
+}
+_BANDS = ("band_easy", "band_moderate", "band_challenging")
+
+
+def load_results(paths: Sequence[str | Path]) -> list[dict]:
+    """The rows of one or more results tables, typed; ``ValueError`` for an empty table,
+    missing columns or a mix of suites."""
+    rows: list[dict] = []
+    for path in map(Path, paths):
+        if not path.exists():
+            raise FileNotFoundError(f"results table {path} does not exist")
+        if path.suffix == ".parquet":
+            import pandas as pd
+
+            records = pd.read_parquet(path).astype({"run": str}).to_dict("records")
+            columns = set(records[0]) if records else set()
+        else:
+            with open(path, newline="") as f:
+                reader = csv.DictReader(f)
+                records, columns = list(reader), set(reader.fieldnames or ())
+        missing = [c for c in COLUMNS if c not in columns]
+        if not records:
+            raise ValueError(f"results table {path} has no rows")
+        if missing:
+            raise ValueError(f"results table {path} lacks the columns {missing} (is it from python -m traced_rl.eval?)")
+        for r in records:
+            rows.append({k: _TYPES[k](r[k]) if k in _TYPES else str(r[k]) for k in COLUMNS})
+    suites = sorted({r["suite"] for r in rows})
+    if len(suites) > 1:
+        raise ValueError(f"the results mix suites {suites}; report one suite at a time")
+    return rows
+
+
+def algo_order(algos) -> list[str]:
+    """The paper's order (TRACED first), then any other name alphabetically."""
+    return sorted(set(algos), key=lambda a: (_ORDER.index(a) if a in _ORDER else len(_ORDER), a))
+
+
+def per_env_table(rows: Sequence[dict], value: str = "solved") -> dict[int, dict[str, dict[str, tuple]]]:
+    """``{checkpoint: {env (and "mean"): {algo: (mean, s.e., seeds)}}}`` of ``value``: the
+    per-seed mean over episodes, then mean and standard error across seeds (``mean``: of
+    each seed's mean over envs)."""
+    cell: dict[tuple, list[float]] = defaultdict(list)
+    for r in rows:
+        cell[r["checkpoint"], r["env"], r["algo"], r["seed"]].append(r[value])
+    per_seed = {k: float(np.mean(v)) for k, v in cell.items()}
+    envs = list(dict.fromkeys(r["env"] for r in rows))
+    out: dict[int, dict[str, dict[str, tuple]]] = {}
+    for ckpt in sorted({r["checkpoint"] for r in rows}):
+        table: dict[str, dict[str, tuple]] = {}
+        seeds = defaultdict(set)
+        for c, _, algo, seed in per_seed:
+            if c == ckpt:
+                seeds[algo].add(seed)
+        for env in [*envs, "mean"]:
+            table[env] = {}
+            for algo in algo_order(seeds):
+                if env == "mean":
+                    vals = [np.mean([per_seed[ckpt, e, algo, s] for e in envs if (ckpt, e, algo, s) in per_seed])
+                            for s in sorted(seeds[algo])]
+                else:
+                    vals = [per_seed[ckpt, env, algo, s] for s in sorted(seeds[algo]) if (ckpt, env, algo, s) in per_seed]
+                if vals:
+                    se = float(np.std(vals, ddof=1) / np.sqrt(len(vals))) if len(vals) > 1 else float("nan")
+                    table[env][algo] = (float(np.mean(vals)), se, len(vals))
+        out[ckpt] = table
+    return out
+
+
+def emphasise(values: dict[str, float], *, higher_is_better: bool = True) -> dict[str, str]:
+    """``{algo: "best" | "second"}``: ties share a rank; nothing when all are equal."""
+    distinct = sorted(set(values.values()), reverse=higher_is_better)
+    if len(distinct) < 2:
+        return {}
+    ranks = {distinct[0]: "best", distinct[1]: "second"}
+    return {a: ranks[v] for a, v in values.items() if v in ranks}
+
+
+def _mark(text: str, rank: str | None) -> str:
+    return f"**{text}**" if rank == "best" else f"<u>{text}</u>" if rank == "second" else text
+
+
+def _md_table(header: Sequence[str], body: Sequence[Sequence[str]], align: str = "r") -> str:
+    rule = "--:" if align == "r" else "---"
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + [rule] * (len(header) - 1)) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in body]
+    return "\n".join(lines)
+
+
+def _per_env_markdown(table: dict[str, dict[str, tuple]], digits: int) -> str:
+    algos = algo_order({a for env in table.values() for a in env})
+    body = []
+    for env, cells in table.items():
+        ranks = emphasise({a: round(v[0], digits) for a, v in cells.items()})
+        row = ["**mean**" if env == "mean" else env]
+        for a in algos:
+            if a not in cells:
+                row.append("–")
+                continue
+            mean, se, _ = cells[a]
+            text = f"{mean:.{digits}f}" + ("" if np.isnan(se) else f" ± {se:.{digits}f}")
+            row.append(_mark(text, ranks.get(a)))
+        body.append(row)
+    seeds = {a: max(c[a][2] for c in table.values() if a in c) for a in algos}
+    header = ["env", *(f"{figures.algo_style(a)[0]} ({seeds[a]} seed{'s' * (seeds[a] > 1)})" for a in algos)]
+    return _md_table(header, body)
+
+
+def _aggregate_markdown(table: dict[str, dict[str, tuple]]) -> str:
+    algos = algo_order(table)
+    ranks = {m: emphasise({a: round(table[a][m][0], 3) for a in algos}, higher_is_better=m != "optimality_gap")
+             for m in METRICS}
+    body = [[figures.algo_style(a)[0], *(_mark(f"{table[a][m][0]:.3f} [{table[a][m][1]:.3f}, {table[a][m][2]:.3f}]",
+                                               ranks[m].get(a)) for m in METRICS)] for a in algos]
+    return _md_table(["algorithm", *(_METRIC_NAMES[m] + (" ↓" if m == "optimality_gap" else "") for m in METRICS)], body)
+
+
+def _runs_of(rows: Sequence[dict], base: Path) -> dict[str, dict[int, Path | None]]:
+    """``{algo: {seed: run dir or None when it is not found}}`` from the ``run`` column."""
+    out: dict[str, dict[int, Path | None]] = defaultdict(dict)
+    for r in rows:
+        if r["seed"] in out[r["algo"]]:
+            continue
+        found = next((p for p in (Path(r["run"]), base / r["run"]) if p.is_dir()), None)
+        out[r["algo"]][r["seed"]] = found
+    return {a: out[a] for a in algo_order(out)}
+
+
+class _Report:
+    """The README being written, the figures made and what goes to W&B."""
+
+    def __init__(self, out: Path) -> None:
+        self.out, self.lines, self.images, self.gifs, self.tables, self.summary = out, [], {}, {}, {}, {}
+        self.notes: list[str] = []
+
+    def add(self, *lines: str) -> None:
+        self.lines.extend(lines)
+
+    def figure(self, key: str, path: Path | None, caption: str) -> None:
+        if path is not None:
+            self.images[key] = path
+            self.add(f"![{caption}]({path.name})", "")
+
+
+def make_report(results: Sequence[str | Path], out: str | Path, *, reps: int = 2000, seed: int = 0,
+                wandb: str = "offline", project: str = "traced-rl", gallery_checkpoints: Sequence[int] | None = None,
+                gif_envs: Sequence[str] | None = None, gif_steps: int | None = None, gallery_size: int = 16,
+                command: str | None = None) -> Path:
+    """Write the report (README.md and figures) to ``out``; returns the README's path."""
+    rows = load_results(results)
+    if wandb not in ("off", "offline", "online"):
+        raise ValueError(f"--wandb must be off, offline or online, got {wandb!r}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    suite = rows[0]["suite"]
+    domain = next((d for d in DOMAINS.values() if suite in d.suites), None)
+    if domain is None:
+        raise ValueError(f"suite {suite!r} belongs to no known domain")
+    runs = _runs_of(rows, Path(results[0]).parent)
+    rep = _Report(out)
+    checkpoints = sorted({r["checkpoint"] for r in rows})
+    episodes = max(r["episode"] for r in rows) + 1
+    rep.add(f"# Zero-shot results on the `{suite}` suite ({domain.name})", "",
+            f"{len(rows)} episodes: " + ", ".join(f"{figures.algo_style(a)[0]} (seeds {sorted(s)})" for a, s in runs.items())
+            + f"; checkpoints {checkpoints} (PPO updates); {episodes} episodes per env.",
+            f"Made {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC" + (f" by `{command}`." if command else "."), "")
+    _tables(rep, rows, domain)
+    _aggregates(rep, rows, domain, reps=reps, seed=seed)
+    _training_curves(rep, runs, domain)
+    _galleries(rep, runs, domain, rows, gallery_checkpoints, gallery_size)
+    _episodes(rep, runs, domain, rows, gif_envs, gif_steps)
+    if rep.notes:
+        rep.add("## Notes", "", *(f"- {n}" for n in rep.notes), "")
+    readme = out / "README.md"
+    readme.write_text("\n".join(rep.lines).rstrip() + "\n")
+    if wandb != "off":
+        from traced_rl.eval.report_wandb import log_report
+
+        log_report(rep, mode=wandb, project=project, config={"suite": suite, "domain": domain.name,
+                                                              "checkpoints": checkpoints, "episodes": episodes,
+                                                              "algos": list(runs), "results": [str(p) for p in results]})
+    return readme
+
+
+def _tables(rep: _Report, rows: Sequence[dict], domain: Domain) -> None:
+    solved = per_env_table(rows, "solved")
+    rep.tables["solved_rate"] = solved
+    for ckpt, table in solved.items():
+        rep.add(f"## Solved rate per env at {ckpt} PPO updates", "",
+                "Fraction of episodes solved (mean ± s.e. over seeds); best in bold, second underlined.", "",
+                _per_env_markdown(table, 2), "")
+    if domain.name == "bipedal":
+        returns = per_env_table(rows, "return")
+        rep.tables["mean_return"] = returns
+        for ckpt, table in returns.items():
+            rep.add(f"## Mean return per terrain at {ckpt} PPO updates", "", _per_env_markdown(table, 1), "")
+
+
+def _aggregates(rep: _Report, rows: Sequence[dict], domain: Domain, *, reps: int, seed: int) -> None:
+    what = "solved rates" if domain.aggregate_value == "solved" else f"returns / {domain.return_scale:g}"
+    for ckpt in sorted({r["checkpoint"] for r in rows}):
+        at = [r for r in rows if r["checkpoint"] == ckpt]
+        scores = score_matrix(at, value=domain.aggregate_value)
+        if len(scores) < 1:
+            continue
+        table = aggregate(scores, reps=reps, seed=seed)
+        rep.tables[f"aggregates_{ckpt}"] = table
+        for algo, metrics in table.items():
+            for m, (pt, lo, hi) in metrics.items():
+                rep.summary[f"aggregate/{ckpt}/{algo}/{m}"] = pt
+                rep.summary[f"aggregate/{ckpt}/{algo}/{m}_ci_low"] = lo
+                rep.summary[f"aggregate/{ckpt}/{algo}/{m}_ci_high"] = hi
+        rep.add(f"## Aggregates at {ckpt} PPO updates", "",
+                f"rliable aggregates of the per-env {what} over seeds x envs, 95% stratified-bootstrap CIs "
+                f"({reps} resamples); optimality gap: lower is better.", "", _aggregate_markdown(table), "")
+        rep.figure(f"aggregates_{ckpt}", figures.plot_intervals(
+            table, rep.out / f"aggregates_{ckpt}.png", metrics=METRICS, names=[_METRIC_NAMES[m] for m in METRICS],
+            xlabel="solved rate" if domain.aggregate_value == "solved" else "return / 300"), "aggregate intervals")
+        algos = algo_order(scores)
+        pairs = [(a, b) for i, a in enumerate(algos) for b in algos[i + 1:]]
+        if pairs:
+            body = []
+            for a, b in pairs:
+                p, lo, hi = probability_of_improvement(scores[a], scores[b], reps=reps, seed=seed)
+                rep.summary[f"probability_of_improvement/{ckpt}/{a}_vs_{b}"] = p
+                body.append([f"P({figures.algo_style(a)[0]} > {figures.algo_style(b)[0]})", f"{p:.3f} [{lo:.3f}, {hi:.3f}]"])
+            rep.add("Probability of improvement (on a random env, ties count half):", "",
+                    _md_table(["comparison", "P [95% CI]"], body), "")
+
+
+def _curves(runs: dict[str, dict[int, Path | None]], name: str) -> dict[str, list]:
+    return {a: [read_scalar(d, name) for d in seeds.values() if d is not None] for a, seeds in runs.items()}
+
+
+def _training_curves(rep: _Report, runs: dict[str, dict[int, Path | None]], domain: Domain) -> None:
+    missing = [f"{a} seed {s}" for a, seeds in runs.items() for s, d in seeds.items() if d is None]
+    if missing:
+        rep.notes.append(f"run dirs not found for {missing}: their training curves, galleries and GIFs are left out")
+    evals = {"eval/mean/solved_rate": ("held-out solved rate (suite mean)", "solved rate")}
+    if domain.name == "bipedal":
+        evals["eval/mean/mean_return"] = ("held-out mean return (suite mean)", "return")
+    curves = {n: _curves(runs, n) for n in evals}
+    if any(c for per in curves.values() for c in per.values() if any(c)):
+        rep.add("## Held-out solved rate during training", "",
+                "Logged by the recipe every `eval.interval` updates (`eval.episodes` episodes per env); mean ± s.e. "
+                "over seeds.", "")
+        rep.figure("heldout_vs_updates", figures.plot_curves(
+            curves, rep.out / "heldout_vs_updates.png", titles={n: t for n, (t, _) in evals.items()},
+            ylabels={n: y for n, (_, y) in evals.items()}, markers=True,
+            from_zero=domain.name == "maze"), "held-out solved rate vs updates")
+    names = _COMPLEXITY[domain.name]
+    complexity = {n: _curves(runs, n) for n in names}
+    if any(c for per in complexity.values() for c in per.values() if any(c)):
+        rep.add("## Emergent complexity", "",
+                "Level metrics of the buffer weighted by replay probability, per update (25-update moving average); "
+                "mean ± s.e. over seeds. DR keeps no buffer.", "")
+        rep.figure("complexity", figures.plot_curves(
+            complexity, rep.out / "complexity.png", titles={n: t for n, (t, _) in names.items()},
+            ylabels={n: y for n, (_, y) in names.items()}, ncols=4 if domain.name == "bipedal" else 2, smooth=25),
+            "emergent complexity")
+    if domain.name == "bipedal":
+        _band_table(rep, runs)
+
+
+def _band_table(rep: _Report, runs: dict[str, dict[int, Path | None]]) -> None:
+    body = []
+    for algo, seeds in runs.items():
+        finals = [[read_scalar(d, f"level_buffer/{b}") for b in _BANDS] for d in seeds.values() if d is not None]
+        finals = [[c[-1][1] for c in per] for per in finals if all(per)]
+        if finals:
+            mean = np.mean(finals, axis=0)
+            body.append([figures.algo_style(algo)[0], *(f"{v:.2f}" for v in mean)])
+    if body:
+        rep.add("## Curriculum difficulty bands", "", "Fraction of the level buffer in each band at the end of training "
+                "(mean over seeds).", "", _md_table(["algorithm", "easy", "moderate", "challenging"], body), "")
+
+
+def _galleries(rep: _Report, runs, domain: Domain, rows, checkpoints: Sequence[int] | None, n: int) -> None:
+    made = []
+    for algo, seeds in runs.items():
+        found = sorted((s, d) for s, d in seeds.items() if d is not None)
+        if not found:
+            continue
+        seed, path = found[0]
+        run = load_run(path)
+        for ckpt in checkpoints or [max(r["checkpoint"] for r in rows if r["algo"] == algo)]:
+            if ckpt not in run.snapshots:
+                rep.notes.append(f"{algo} seed {seed} has no snapshot at {ckpt} updates: no gallery")
+                continue
+            top = top_buffer_levels(run, ckpt, n)
+            if top is None:
+                continue
+            title = f"{figures.algo_style(algo)[0]} seed {seed}, {ckpt} updates: top {len(top[1])} buffer levels"
+            plot = figures.plot_maze_gallery if domain.name == "maze" else figures.plot_terrain_gallery
+            made.append((f"gallery_{algo}_{ckpt}", plot(*top, rep.out / f"gallery_{algo}_{ckpt}.png", title=title),
+                         title))
+    if made:
+        rep.add("## Highest-priority levels of the buffer", "", "P: replay probability.", "")
+        for key, path, title in made:
+            rep.figure(key, path, title)
+
+
+def _episodes(rep: _Report, runs, domain: Domain, rows, envs: Sequence[str] | None, steps: int | None) -> None:
+    from traced_rl.envs.suites import load_suite
+
+    suite = load_suite(rows[0]["suite"])
+    last = max(r["checkpoint"] for r in rows)
+    if envs is None:  # the two envs solved most often at the last checkpoint
+        rate = defaultdict(list)
+        for r in rows:
+            if r["checkpoint"] == last:
+                rate[r["env"]].append(r["solved"])
+        envs = sorted(rate, key=lambda e: -np.mean(rate[e]))[:2]
+    unknown = [e for e in envs if e not in suite]
+    if unknown:
+        raise ValueError(f"--gif-envs {unknown} are not in suite {rows[0]['suite']!r}: {list(suite)}")
+    made = []
+    for algo, seeds in runs.items():
+        found = sorted((s, d) for s, d in seeds.items() if d is not None)
+        if not found:
+            continue
+        seed, path = found[0]
+        run = load_run(path)
+        ckpt = max(c for c in (r["checkpoint"] for r in rows if r["algo"] == algo) if c in run.snapshots)
+        student = load_student(run, ckpt)
+        for env in envs:
+            gif = rep.out / f"episode_{algo}_{env}.gif"
+            if domain.name == "maze":
+                gif, ret = figures.maze_episode_gif(student, suite[env], gif, max_steps=steps or 150)
+            else:
+                gif, ret = figures.bipedal_episode_gif(student, suite[env], gif, max_steps=steps or 600)
+            made.append((f"episode_{algo}_{env}", gif, f"{figures.algo_style(algo)[0]} seed {seed} @ {ckpt}: "
+                         f"{env}, return {ret:.2f}"))
+    if made:
+        rep.add("## The agent on held-out levels", "", "One stochastic episode each (capped at "
+                f"{steps or (150 if domain.name == 'maze' else 600)} steps).", "")
+        for key, gif, caption in made:
+            rep.gifs[key] = gif
+            rep.add(f"![{caption}]({gif.name})", f"*{caption}*", "")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m traced_rl.report", description=__doc__.split("\n\n")[0])
+    parser.add_argument("results", nargs="+", type=Path, help="tables written by python -m traced_rl.eval")
+    parser.add_argument("--out", type=Path, required=True, help="report folder (README.md and figures)")
+    parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples (default 2000)")
+    parser.add_argument("--seed", type=int, default=0, help="bootstrap seed (default 0)")
+    parser.add_argument("--wandb", choices=("off", "offline", "online"), default="offline",
+                        help="log the report to a new W&B run (default offline, under OUT/wandb)")
+    parser.add_argument("--project", default="traced-rl", help="W&B project (default traced-rl)")
+    parser.add_argument("--gallery-checkpoints", type=int, nargs="+", default=None, metavar="N",
+                        help="PPO updates of the buffer galleries (default: the latest evaluated)")
+    parser.add_argument("--gallery-size", type=int, default=16, help="levels per gallery (default 16)")
+    parser.add_argument("--gif-envs", nargs="+", default=None,
+                        help="held-out envs of the GIFs (default: the two solved most often)")
+    parser.add_argument("--gif-steps", type=int, default=None, help="step cap of a GIF (maze 150, bipedal 600)")
+    args = parser.parse_args(argv)
+    command = "python -m traced_rl.report " + " ".join(sys.argv[1:] if argv is None else argv)
+    try:
+        readme = make_report(args.results, args.out, reps=args.reps, seed=args.seed, wandb=args.wandb,
+                             project=args.project, gallery_checkpoints=args.gallery_checkpoints, gif_envs=args.gif_envs,
+                             gif_steps=args.gif_steps, gallery_size=args.gallery_size, command=command)
+    except (FileNotFoundError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"wrote {readme}")
+    return 0
+
+
