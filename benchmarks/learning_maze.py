@@ -17,11 +17,12 @@ One seed: a smoke test of learning, not a result with error bars (see docs/resul
 from __future__ import annotations
 
 import argparse
-import csv
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from traced_rl.eval.runs import read_scalar
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPLEXITY = ("level_buffer/weighted_num_blocks", "level_buffer/weighted_shortest_path_length")
@@ -39,18 +40,6 @@ def launch(algo: str, args: argparse.Namespace) -> subprocess.Popen:
            "logger.backend=csv", f"checkpoint.interval={args.eval_every}", f"hydra.run.dir={d}", *args.overrides]
     log = open(d / "stdout.log", "w")  # noqa: SIM115 - closed when the process ends
     return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
-
-
-def read_scalar(d: Path, name: str) -> list[tuple[int, float]]:
-    """``(ppo_update, value)`` rows of one logged metric (last value per update)."""
-    path = d / "metrics" / "scalars" / f"{name}.csv"
-    if not path.exists():
-        return []
-    last: dict[int, float] = {}
-    with open(path) as f:
-        for step, value in csv.reader(f):
-            last[int(float(step))] = float(value)
-    return sorted(last.items())
 
 
 def at(rows: list[tuple[int, float]], update: int) -> float | None:

@@ -217,3 +217,40 @@ def test_report_bad_inputs(tmp_path, capsys):
         load_results([write(mixed, tmp_path / "mixed.csv")])
     with pytest.raises(FileNotFoundError, match="does not exist"):
         load_results([tmp_path / "nope.csv"])
+
+
+# ------------------------------------------------------------------ BipedalWalker
+def test_bipedal_report_aggregates_returns_over_300(tmp_path):
+    rows = []
+    for algo, returns in {"accel": [150.0, 300.0], "traced": [240.0, 270.0]}.items():
+        for env in ("PitGap", "Stairs"):
+            for seed, ret in enumerate(returns):
+                rows.append({"algo": algo, "seed": seed, "checkpoint": 5, "env": env, "episode": 0, "return": ret,
+                             "solved": int(ret > 230), "length": 900, "normalized_return": ret / 300,
+                             "suite": "bipedal", "run": "missing"})
+    text = make_report([write(rows, tmp_path / "r.csv")], tmp_path / "report", reps=50, wandb="off").read_text()
+    assert "## Mean return per terrain at 5 PPO updates" in text
+    assert "| PitGap | **255.0 ± 15.0** | <u>225.0 ± 75.0</u> |" in text  # TRACED, ACCEL
+    agg = text.split("## Aggregates at 5 PPO updates")[1]
+    assert "returns / 300" in agg
+    traced_mean = next(x for x in agg.splitlines() if x.startswith("| TRACED")).split(" | ")[3]
+    assert traced_mean.strip("*").startswith(f"{(240 + 270) / 2 / 300:.3f}")  # mean of returns / 300
+
+
+def test_bipedal_gallery_and_episode_gif(tmp_path):
+    pytest.importorskip("Box2D")
+    from traced_rl.envs.bipedal import BipedalLevel
+    from traced_rl.envs.bipedal.suite import get_terrain
+    from traced_rl.eval import figures
+    from traced_rl.eval.runs import Student
+    from traced_rl.train.bipedal import build_bipedal_agent
+
+    levels = BipedalLevel.from_params(torch.tensor([[0.0, 0, 0, 0, 0, 0, 0, 1], [4.0, 2, 4, 1, 2, 1, 2, 5]]),
+                                      torch.tensor([1, 2]))
+    png = figures.plot_terrain_gallery(levels, torch.tensor([0.7, 0.3]), tmp_path / "g.png", title="top levels")
+    assert iio.imread(png).shape[1] >= 500
+    agent = build_bipedal_agent({"agent": {"hidden": [8, 8]}, "device": "cpu"})
+    student = Student(0, agent.actor, None, agent)
+    gif, ret = figures.bipedal_episode_gif(student, get_terrain("PitGap"), tmp_path / "e.gif", max_steps=40, every=10)
+    frames = iio.imread(gif)
+    assert frames.ndim == 4 and frames.shape[0] >= 2 and np.isfinite(ret)

@@ -180,7 +180,9 @@ def plot_terrain_gallery(levels, weights: torch.Tensor, path: str | Path, *, tit
         for poly in plan.polygons:
             xs, ys = zip(*poly, strict=True)
             ax.fill(xs, ys, color="#4d7326")
-        ax.set_title(f"P={float(weights[i]):.3f}  " + " ".join(f"{p:.1f}" for p in params), fontsize=7)
+        r, p1, p2, s1, s2, t1, t2, n = params
+        ax.set_title(f"P={float(weights[i]):.3f}: roughness {r:.1f}, pit {p1:.1f}-{p2:.1f}, stump {s1:.1f}-{s2:.1f}, "
+                     f"stairs {t1:.1f}-{t2:.1f} x{n:.0f}", fontsize=7)
         ax.set_xlim(plan.x[0], plan.x[-1])
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
