@@ -41,6 +41,7 @@ from traced_rl.eval.cli import COLUMNS
 from traced_rl.eval.runs import (
     DOMAINS,
     Domain,
+    RunDir,
     load_run,
     load_student,
     read_scalar,
@@ -293,6 +294,17 @@ def _curves(runs: dict[str, dict[int, Path | None]], name: str) -> dict[str, lis
     return {a: [read_scalar(d, name) for d in seeds.values() if d is not None] for a, seeds in runs.items()}
 
 
+def _curve_figure(rep: _Report, runs, key: str, heading: str, text: str, metrics: dict[str, tuple[str, str]],
+                  **plot: object) -> None:
+    """A section with one panel per logged metric (``{name: (title, y label)}``), if any run logged one."""
+    curves = {n: _curves(runs, n) for n in metrics}
+    if not any(c for per in curves.values() for c in per.values()):
+        return
+    rep.add(f"## {heading}", "", text, "")
+    rep.figure(key, figures.plot_curves(curves, rep.out / f"{key}.png", titles={n: t for n, (t, _) in metrics.items()},
+                                        ylabels={n: y for n, (_, y) in metrics.items()}, **plot), heading)
+
+
 def _training_curves(rep: _Report, runs: dict[str, dict[int, Path | None]], domain: Domain) -> None:
     missing = [f"{a} seed {s}" for a, seeds in runs.items() for s, d in seeds.items() if d is None]
     if missing:
@@ -300,25 +312,13 @@ def _training_curves(rep: _Report, runs: dict[str, dict[int, Path | None]], doma
     evals = {"eval/mean/solved_rate": ("held-out solved rate (suite mean)", "solved rate")}
     if domain.name == "bipedal":
         evals["eval/mean/mean_return"] = ("held-out mean return (suite mean)", "return")
-    curves = {n: _curves(runs, n) for n in evals}
-    if any(c for per in curves.values() for c in per.values() if any(c)):
-        rep.add("## Held-out solved rate during training", "",
-                "Logged by the recipe every `eval.interval` updates (`eval.episodes` episodes per env); mean ± s.e. "
-                "over seeds.", "")
-        rep.figure("heldout_vs_updates", figures.plot_curves(
-            curves, rep.out / "heldout_vs_updates.png", titles={n: t for n, (t, _) in evals.items()},
-            ylabels={n: y for n, (_, y) in evals.items()}, markers=True,
-            from_zero=domain.name == "maze"), "held-out solved rate vs updates")
-    names = _COMPLEXITY[domain.name]
-    complexity = {n: _curves(runs, n) for n in names}
-    if any(c for per in complexity.values() for c in per.values() if any(c)):
-        rep.add("## Emergent complexity", "",
-                "Level metrics of the buffer weighted by replay probability, per update (25-update moving average); "
-                "mean ± s.e. over seeds. DR keeps no buffer.", "")
-        rep.figure("complexity", figures.plot_curves(
-            complexity, rep.out / "complexity.png", titles={n: t for n, (t, _) in names.items()},
-            ylabels={n: y for n, (_, y) in names.items()}, ncols=4 if domain.name == "bipedal" else 2, smooth=25),
-            "emergent complexity")
+    _curve_figure(rep, runs, "heldout_vs_updates", "Held-out solved rate during training",
+                  "Logged by the recipe every `eval.interval` updates (`eval.episodes` episodes per env); mean ± s.e. "
+                  "over seeds.", evals, markers=True, from_zero=domain.name == "maze")
+    _curve_figure(rep, runs, "complexity", "Emergent complexity",
+                  "Level metrics of the buffer weighted by replay probability, per update (25-update moving average); "
+                  "mean ± s.e. over seeds. DR keeps no buffer.", _COMPLEXITY[domain.name],
+                  ncols=4 if domain.name == "bipedal" else 2, smooth=25)
     if domain.name == "bipedal":
         _band_table(rep, runs)
 
@@ -336,14 +336,19 @@ def _band_table(rep: _Report, runs: dict[str, dict[int, Path | None]]) -> None:
                 "(mean over seeds).", "", _md_table(["algorithm", "easy", "moderate", "challenging"], body), "")
 
 
-def _galleries(rep: _Report, runs, domain: Domain, rows, checkpoints: Sequence[int] | None, n: int) -> None:
-    made = []
+def _first_runs(runs: dict[str, dict[int, Path | None]]) -> dict[str, tuple[int, RunDir]]:
+    """Each algorithm's run with the smallest seed among those found on disk."""
+    out = {}
     for algo, seeds in runs.items():
         found = sorted((s, d) for s, d in seeds.items() if d is not None)
-        if not found:
-            continue
-        seed, path = found[0]
-        run = load_run(path)
+        if found:
+            out[algo] = (found[0][0], load_run(found[0][1]))
+    return out
+
+
+def _galleries(rep: _Report, runs, domain: Domain, rows, checkpoints: Sequence[int] | None, n: int) -> None:
+    made = []
+    for algo, (seed, run) in _first_runs(runs).items():
         for ckpt in checkpoints or [max(r["checkpoint"] for r in rows if r["algo"] == algo)]:
             if ckpt not in run.snapshots:
                 rep.notes.append(f"{algo} seed {seed} has no snapshot at {ckpt} updates: no gallery")
@@ -376,12 +381,7 @@ def _episodes(rep: _Report, runs, domain: Domain, rows, envs: Sequence[str] | No
     if unknown:
         raise ValueError(f"--gif-envs {unknown} are not in suite {rows[0]['suite']!r}: {list(suite)}")
     made = []
-    for algo, seeds in runs.items():
-        found = sorted((s, d) for s, d in seeds.items() if d is not None)
-        if not found:
-            continue
-        seed, path = found[0]
-        run = load_run(path)
+    for algo, (seed, run) in _first_runs(runs).items():
         ckpt = max(c for c in (r["checkpoint"] for r in rows if r["algo"] == algo) if c in run.snapshots)
         student = load_student(run, ckpt)
         for env in envs:
