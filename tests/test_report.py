@@ -188,9 +188,10 @@ def test_per_env_table_by_hand():
 
 def test_emphasise_best_and_second_with_ties():
     assert emphasise({"a": 0.5, "b": 0.7, "c": 0.6}) == {"b": "best", "c": "second"}
-    assert emphasise({"a": 0.7, "b": 0.7, "c": 0.1}) == {"a": "best", "b": "best", "c": "second"}
+    assert emphasise({"a": 0.7, "b": 0.7, "c": 0.1, "d": 0.0}) == {"a": "best", "b": "best", "c": "second"}
+    assert emphasise({"a": 0.7, "b": 0.7, "c": 0.1}) == {"a": "best", "b": "best"}  # no "second" that is the worst
     assert emphasise({"a": 0.2, "b": 0.2}) == {}
-    assert emphasise({"a": 0.2, "b": 0.1}, higher_is_better=False) == {"b": "best", "a": "second"}
+    assert emphasise({"a": 0.2, "b": 0.1, "c": 0.3}, higher_is_better=False) == {"b": "best", "a": "second"}
 
 
 def test_report_of_a_table_whose_runs_are_gone(tmp_path):
@@ -230,7 +231,7 @@ def test_bipedal_report_aggregates_returns_over_300(tmp_path):
                              "suite": "bipedal", "run": "missing"})
     text = make_report([write(rows, tmp_path / "r.csv")], tmp_path / "report", reps=50, wandb="off").read_text()
     assert "## Mean return per terrain at 5 PPO updates" in text
-    assert "| PitGap | **255.0 ± 15.0** | <u>225.0 ± 75.0</u> |" in text  # TRACED, ACCEL
+    assert "| PitGap | **255.0 ± 15.0** | 225.0 ± 75.0 |" in text  # TRACED, ACCEL
     agg = text.split("## Aggregates at 5 PPO updates")[1]
     assert "returns / 300" in agg
     traced_mean = next(x for x in agg.splitlines() if x.startswith("| TRACED")).split(" | ")[3]
@@ -254,3 +255,42 @@ def test_bipedal_gallery_and_episode_gif(tmp_path):
     gif, ret = figures.bipedal_episode_gif(student, get_terrain("PitGap"), tmp_path / "e.gif", max_steps=40, every=10)
     frames = iio.imread(gif)
     assert frames.ndim == 4 and frames.shape[0] >= 2 and np.isfinite(ret)
+
+
+def test_bipedal_band_table_and_curves_from_the_training_logs(tmp_path):
+    """Run dirs with logs but no snapshots: curves and the band table, a note instead of galleries."""
+    rows = []
+    for algo in ("traced", "accel"):
+        for seed in (0, 1):
+            run = tmp_path / f"{algo}_{seed}"
+            scalars = run / "metrics" / "scalars"
+            (scalars / "level_buffer").mkdir(parents=True)
+            (scalars / "eval" / "mean").mkdir(parents=True)
+            easy = 0.5 if algo == "traced" else 0.8
+            for name, value in {"band_easy": easy, "band_moderate": 0.1, "band_challenging": 0.9 - easy,
+                                "weighted_ground_roughness": 1.0 + seed}.items():
+                (scalars / "level_buffer" / f"{name}.csv").write_text(f"1,0.0\n2,{value}\n")
+            (scalars / "eval" / "mean" / "solved_rate.csv").write_text("1,0.0\n2,0.5\n")
+            rows.append({"algo": algo, "seed": seed, "checkpoint": 2, "env": "PitGap", "episode": 0, "return": 250.0,
+                         "solved": 1, "length": 900, "normalized_return": 250 / 300, "suite": "bipedal",
+                         "run": str(run)})
+    text = make_report([write(rows, tmp_path / "r.csv")], tmp_path / "report", reps=20, wandb="off").read_text()
+    assert "| TRACED | 0.50 | 0.10 | 0.40 |" in text and "| ACCEL | 0.80 | 0.10 | 0.10 |" in text
+    assert (tmp_path / "report" / "heldout_vs_updates.png").exists() and (tmp_path / "report" / "complexity.png").exists()
+    assert "is no run dir" in text  # no snapshots: no gallery, no GIF, said so
+
+
+def test_parquet_output_round_trips_or_names_pyarrow(tmp_path):
+    from traced_rl.eval.cli import write_rows
+
+    rows = synthetic_rows({("accel", 0, "SimpleCrossing"): [1, 0]})
+    path = tmp_path / "r.parquet"
+    try:
+        import pyarrow  # noqa: F401
+    except ImportError:
+        with pytest.raises(ImportError, match="pyarrow"):
+            write_rows(rows, path)
+        assert list(tmp_path.iterdir()) == []  # nothing half-written
+        return
+    write_rows(rows, path)
+    assert load_results([path]) == load_results([write(rows, tmp_path / "r.csv")])

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 
-__all__ = ["ALGO_LABELS", "algo_style", "plot_intervals", "plot_curves", "plot_maze_gallery",
+__all__ = ["ALGO_LABELS", "algo_order", "algo_style", "plot_intervals", "plot_curves", "plot_maze_gallery",
            "plot_terrain_gallery", "maze_episode_gif", "bipedal_episode_gif"]
 
 #: the paper's names of the algorithms
@@ -23,6 +23,12 @@ ALGO_LABELS = {"traced": "TRACED", "traced_no_atpl": "TRACED−ATPL", "accel_atp
 _COLOURS = {"traced": "#d62728", "traced_no_atpl": "#ff7f0e", "accel_atpl": "#9467bd", "accel": "#1f77b4",
             "plr": "#2ca02c", "dr": "#7f7f7f"}
 _SPARE = ("#8c564b", "#e377c2", "#bcbd22", "#17becf")
+_ORDER = ("traced", "traced_no_atpl", "accel_atpl", "accel", "plr", "dr")
+
+
+def algo_order(algos) -> list[str]:
+    """The paper's order (TRACED first), then any other name alphabetically."""
+    return sorted(set(algos), key=lambda a: (_ORDER.index(a) if a in _ORDER else len(_ORDER), a))
 
 
 def algo_style(algo: str) -> tuple[str, str]:
@@ -53,22 +59,28 @@ def plot_intervals(table: Mapping[str, Mapping[str, tuple[float, float, float]]]
                    metrics: Sequence[str], names: Sequence[str], xlabel: str) -> Path:
     """rliable's interval plot of ``{algo: {metric: (point, low, high)}}`` (one panel per metric)."""
     _plt()  # the Agg backend before rliable imports pyplot
+    from matplotlib.ticker import MaxNLocator
     from rliable import plot_utils
 
-    algos = list(table)
+    algos = algo_order(table)[::-1]  # rliable draws the first at the bottom: TRACED on top
     point = {a: np.array([table[a][m][0] for m in metrics]) for a in algos}
     interval = {a: np.array([[table[a][m][1] for m in metrics], [table[a][m][2] for m in metrics]]) for a in algos}
     labels = {algo_style(a)[0]: a for a in algos}
     fig, axes = plot_utils.plot_interval_estimates(
         {lab: point[a] for lab, a in labels.items()}, {lab: interval[a] for lab, a in labels.items()},
         metric_names=list(names), algorithms=list(labels), colors={lab: algo_style(a)[1] for lab, a in labels.items()},
-        xlabel=xlabel, subfigure_width=3.2, row_height=0.5, xlabel_y_coordinate=-0.9 / (len(algos) + 1) - 0.15)
-    for i, ax in enumerate(np.ravel(axes)):  # scores live in [0, 1]: a common scale, readable ticks
-        lo = min(0.0, *(interval[a][0, i] for a in algos))
-        hi = max(1.0, *(interval[a][1, i] for a in algos))
-        ax.set_xlim(lo - 0.03 * (hi - lo), hi + 0.03 * (hi - lo))
-        if (lo, hi) == (0.0, 1.0):
+        xlabel=xlabel, subfigure_width=3.6, row_height=0.5, xlabel_y_coordinate=-0.9 / (len(algos) + 1) - 0.15)
+    for i, ax in enumerate(np.ravel(axes)):
+        lo = min(interval[a][0, i] for a in algos)
+        hi = max(interval[a][1, i] for a in algos)
+        if hi - lo >= 0.2 and lo >= 0 and hi <= 1:  # the whole [0, 1] scale, comparable across panels
+            ax.set_xlim(-0.03, 1.03)
             ax.set_xticks([0, 0.5, 1], ["0", "0.5", "1"])
+        else:  # close-together scores: zoom in on them
+            pad = max(0.01, 0.15 * (hi - lo))
+            ax.set_xlim(lo - pad, hi + pad)
+            ax.xaxis.set_major_locator(MaxNLocator(2))
+            ax.tick_params(axis="x", labelsize=13)
     return _save(fig, Path(path))
 
 
@@ -191,8 +203,9 @@ def plot_terrain_gallery(levels, weights: torch.Tensor, path: str | Path, *, tit
 
 def maze_episode_gif(student: Any, entry: Any, path: str | Path, *, seed: int = 0, max_steps: int = 150,
                      tile: int = 12, fps: float = 10) -> tuple[Path, float]:
-    """One stochastic episode of a maze student on a held-out entry as a GIF; returns the
-    path and the episode's return (0 when it did not reach the goal within ``max_steps``)."""
+    """One stochastic episode (seeded by ``seed``) of a maze student on a held-out entry as a
+    GIF; returns the path and the episode's return (0 when it did not reach the goal within
+    ``max_steps``)."""
     from torchrl.envs import Compose, InitTracker, TransformedEnv
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 

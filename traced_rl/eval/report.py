@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import shlex
 import sys
 from collections import defaultdict
 from collections.abc import Sequence
@@ -38,6 +39,7 @@ import numpy as np
 from traced_rl.eval import figures
 from traced_rl.eval.aggregate import METRICS, aggregate, probability_of_improvement, score_matrix
 from traced_rl.eval.cli import COLUMNS
+from traced_rl.eval.figures import algo_order
 from traced_rl.eval.runs import (
     DOMAINS,
     Domain,
@@ -48,11 +50,10 @@ from traced_rl.eval.runs import (
     top_buffer_levels,
 )
 
-__all__ = ["load_results", "algo_order", "per_env_table", "emphasise", "make_report", "main"]
+__all__ = ["load_results", "per_env_table", "emphasise", "make_report", "main"]
 
 _TYPES = {"seed": int, "checkpoint": int, "episode": int, "return": float, "solved": float, "length": float,
           "normalized_return": float}
-_ORDER = ("traced", "traced_no_atpl", "accel_atpl", "accel", "plr", "dr")
 _METRIC_NAMES = {"median": "Median", "iqm": "IQM", "mean": "Mean", "optimality_gap": "Optimality gap"}
 _COMPLEXITY = {
     "maze": {"level_buffer/weighted_num_blocks": ("walls", "walls per level"),
@@ -93,11 +94,6 @@ def load_results(paths: Sequence[str | Path]) -> list[dict]:
     return rows
 
 
-def algo_order(algos) -> list[str]:
-    """The paper's order (TRACED first), then any other name alphabetically."""
-    return sorted(set(algos), key=lambda a: (_ORDER.index(a) if a in _ORDER else len(_ORDER), a))
-
-
 def per_env_table(rows: Sequence[dict], value: str = "solved") -> dict[int, dict[str, dict[str, tuple]]]:
     """``{checkpoint: {env (and "mean"): {algo: (mean, s.e., seeds)}}}`` of ``value``: the
     per-seed mean over episodes, then mean and standard error across seeds (``mean``: of
@@ -130,11 +126,12 @@ def per_env_table(rows: Sequence[dict], value: str = "solved") -> dict[int, dict
 
 
 def emphasise(values: dict[str, float], *, higher_is_better: bool = True) -> dict[str, str]:
-    """``{algo: "best" | "second"}``: ties share a rank; nothing when all are equal."""
+    """``{algo: "best" | "second"}``: ties share a rank; nothing when all are equal, and no
+    "second" that is also the worst (two distinct values)."""
     distinct = sorted(set(values.values()), reverse=higher_is_better)
     if len(distinct) < 2:
         return {}
-    ranks = {distinct[0]: "best", distinct[1]: "second"}
+    ranks = {distinct[0]: "best", **({distinct[1]: "second"} if len(distinct) > 2 else {})}
     return {a: ranks[v] for a, v in values.items() if v in ranks}
 
 
@@ -206,8 +203,8 @@ class _Report:
 
 def make_report(results: Sequence[str | Path], out: str | Path, *, reps: int = 2000, seed: int = 0,
                 wandb: str = "offline", project: str = "traced-rl", gallery_checkpoints: Sequence[int] | None = None,
-                gif_envs: Sequence[str] | None = None, gif_steps: int | None = None, gallery_size: int = 16,
-                command: str | None = None) -> Path:
+                gif_envs: Sequence[str] | None = None, gif_steps: int | None = None, gif_tries: int = 3,
+                gallery_size: int = 16, note: str | None = None, command: str | None = None) -> Path:
     """Write the report (README.md and figures) to ``out``; returns the README's path."""
     rows = load_results(results)
     if wandb not in ("off", "offline", "online"):
@@ -226,11 +223,13 @@ def make_report(results: Sequence[str | Path], out: str | Path, *, reps: int = 2
             f"{len(rows)} episodes: " + ", ".join(f"{figures.algo_style(a)[0]} (seeds {sorted(s)})" for a, s in runs.items())
             + f"; checkpoints {checkpoints} (PPO updates); {episodes} episodes per env.",
             f"Made {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC" + (f" by `{command}`." if command else "."), "")
+    if note:
+        rep.add(note, "")
     _tables(rep, rows, domain)
     _aggregates(rep, rows, domain, reps=reps, seed=seed)
     _training_curves(rep, runs, domain)
     _galleries(rep, runs, domain, rows, gallery_checkpoints, gallery_size)
-    _episodes(rep, runs, domain, rows, gif_envs, gif_steps)
+    _episodes(rep, runs, domain, rows, gif_envs, gif_steps, gif_tries)
     if rep.notes:
         rep.add("## Notes", "", *(f"- {n}" for n in rep.notes), "")
     readme = out / "README.md"
@@ -336,19 +335,23 @@ def _band_table(rep: _Report, runs: dict[str, dict[int, Path | None]]) -> None:
                 "(mean over seeds).", "", _md_table(["algorithm", "easy", "moderate", "challenging"], body), "")
 
 
-def _first_runs(runs: dict[str, dict[int, Path | None]]) -> dict[str, tuple[int, RunDir]]:
-    """Each algorithm's run with the smallest seed among those found on disk."""
+def _first_runs(rep: _Report, runs: dict[str, dict[int, Path | None]]) -> dict[str, tuple[int, RunDir]]:
+    """Each algorithm's run with the smallest seed among those found on disk with snapshots."""
     out = {}
     for algo, seeds in runs.items():
-        found = sorted((s, d) for s, d in seeds.items() if d is not None)
-        if found:
-            out[algo] = (found[0][0], load_run(found[0][1]))
+        for seed, path in sorted((s, d) for s, d in seeds.items() if d is not None):
+            try:
+                out[algo] = (seed, load_run(path))
+                break
+            except FileNotFoundError as err:
+                if str(err) not in rep.notes:
+                    rep.notes.append(str(err))
     return out
 
 
 def _galleries(rep: _Report, runs, domain: Domain, rows, checkpoints: Sequence[int] | None, n: int) -> None:
     made = []
-    for algo, (seed, run) in _first_runs(runs).items():
+    for algo, (seed, run) in _first_runs(rep, runs).items():
         for ckpt in checkpoints or [max(r["checkpoint"] for r in rows if r["algo"] == algo)]:
             if ckpt not in run.snapshots:
                 rep.notes.append(f"{algo} seed {seed} has no snapshot at {ckpt} updates: no gallery")
@@ -366,7 +369,8 @@ def _galleries(rep: _Report, runs, domain: Domain, rows, checkpoints: Sequence[i
             rep.figure(key, path, title)
 
 
-def _episodes(rep: _Report, runs, domain: Domain, rows, envs: Sequence[str] | None, steps: int | None) -> None:
+def _episodes(rep: _Report, runs, domain: Domain, rows, envs: Sequence[str] | None, steps: int | None,
+              tries: int) -> None:
     from traced_rl.envs.suites import load_suite
 
     suite = load_suite(rows[0]["suite"])
@@ -381,20 +385,28 @@ def _episodes(rep: _Report, runs, domain: Domain, rows, envs: Sequence[str] | No
     if unknown:
         raise ValueError(f"--gif-envs {unknown} are not in suite {rows[0]['suite']!r}: {list(suite)}")
     made = []
-    for algo, (seed, run) in _first_runs(runs).items():
+    for algo, (seed, run) in _first_runs(rep, runs).items():
         ckpt = max(c for c in (r["checkpoint"] for r in rows if r["algo"] == algo) if c in run.snapshots)
         student = load_student(run, ckpt)
         for env in envs:
             gif = rep.out / f"episode_{algo}_{env}.gif"
-            if domain.name == "maze":
-                gif, ret = figures.maze_episode_gif(student, suite[env], gif, max_steps=steps or 150)
-            else:
-                gif, ret = figures.bipedal_episode_gif(student, suite[env], gif, max_steps=steps or 600)
+            threshold = getattr(suite[env], "solved_threshold", 0.0)
+            for attempt in range(tries):  # the first of `tries` seeded episodes that reaches the goal
+                if domain.name == "maze":
+                    gif, ret = figures.maze_episode_gif(student, suite[env], gif, seed=attempt, max_steps=steps or 150)
+                else:
+                    gif, ret = figures.bipedal_episode_gif(student, suite[env], gif, seed=attempt,
+                                                           max_steps=steps or 600)
+                if ret > threshold:
+                    break
+            outcome = f"solved at try {attempt + 1} of {tries}" if ret > threshold else \
+                f"unsolved in {tries} tries, the last shown"
             made.append((f"episode_{algo}_{env}", gif, f"{figures.algo_style(algo)[0]} seed {seed} @ {ckpt}: "
-                         f"{env}, return {ret:.2f}"))
+                         f"{env}, return {ret:.2f} ({outcome})"))
     if made:
-        rep.add("## The agent on held-out levels", "", "One stochastic episode each (capped at "
-                f"{steps or (150 if domain.name == 'maze' else 600)} steps).", "")
+        rep.add("## The agent on held-out levels", "", f"Stochastic episodes (capped at "
+                f"{steps or (150 if domain.name == 'maze' else 600)} steps): of up to {tries} seeded tries, the first "
+                "that solves the level is shown.", "")
         for key, gif, caption in made:
             rep.gifs[key] = gif
             rep.add(f"![{caption}]({gif.name})", f"*{caption}*", "")
@@ -415,12 +427,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--gif-envs", nargs="+", default=None,
                         help="held-out envs of the GIFs (default: the two solved most often)")
     parser.add_argument("--gif-steps", type=int, default=None, help="step cap of a GIF (maze 150, bipedal 600)")
+    parser.add_argument("--gif-tries", type=int, default=3,
+                        help="seeded episodes per GIF; the first that solves the level is shown (default 3)")
+    parser.add_argument("--note", default=None, help="a paragraph put under the report's title")
     args = parser.parse_args(argv)
-    command = "python -m traced_rl.report " + " ".join(sys.argv[1:] if argv is None else argv)
+    words = list(sys.argv[1:] if argv is None else argv)
+    if "--note" in words:  # the note is printed under the title already
+        i = words.index("--note")
+        del words[i:i + 2]
+    command = shlex.join(["python", "-m", "traced_rl.report", *words])
     try:
         readme = make_report(args.results, args.out, reps=args.reps, seed=args.seed, wandb=args.wandb,
                              project=args.project, gallery_checkpoints=args.gallery_checkpoints, gif_envs=args.gif_envs,
-                             gif_steps=args.gif_steps, gallery_size=args.gallery_size, command=command)
+                             gif_steps=args.gif_steps, gif_tries=args.gif_tries, gallery_size=args.gallery_size,
+                             note=args.note, command=command)
     except (FileNotFoundError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
