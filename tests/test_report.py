@@ -16,9 +16,10 @@ import torch
 from traced_rl.envs.suites import load_suite
 from traced_rl.eval.cli import COLUMNS, check_runs, evaluate_runs
 from traced_rl.eval.cli import main as eval_main
-from traced_rl.eval.report import emphasise, load_results, make_report, per_env_table
 from traced_rl.eval.report import main as report_main
+from traced_rl.eval.report import make_report
 from traced_rl.eval.runs import load_run, load_student, read_scalar, top_buffer_levels
+from traced_rl.eval.tables import emphasise, load_results, per_env_table
 
 from .recipes import run_recipe
 
@@ -294,3 +295,25 @@ def test_parquet_output_round_trips_or_names_pyarrow(tmp_path):
         return
     write_rows(rows, path)
     assert load_results([path]) == load_results([write(rows, tmp_path / "r.csv")])
+
+
+def test_eval_of_a_bipedal_snapshot(tmp_path):
+    """A BipedalWalker run dir (its snapshot written as the session does): returns / 300, solved > 230."""
+    pytest.importorskip("Box2D")
+    from traced_rl.train.bipedal import build_bipedal_agent
+
+    from .recipes import recipe_config
+
+    cfg = recipe_config("traced_bipedal", "seed=3")
+    agent = build_bipedal_agent(cfg)
+    snap = tmp_path / "run" / "checkpoints" / "update_000007.pt"
+    snap.parent.mkdir(parents=True)
+    torch.save({"domain": "bipedal", "config": cfg, "updates": 7, "agent": agent.module.state_dict(), "buffer": None},
+               snap)
+    run = load_run(tmp_path / "run")
+    assert (run.domain, run.algo, run.seed, check_runs([run], None)) == ("bipedal", "traced", 3, "bipedal")
+    rows = evaluate_runs([run], "bipedal", 2, envs=["Stump"], progress=False)
+    assert [(r["checkpoint"], r["env"], r["episode"]) for r in rows] == [(7, "Stump", 0), (7, "Stump", 1)]
+    for r in rows:
+        assert r["normalized_return"] == pytest.approx(r["return"] / 300)
+        assert r["solved"] == int(r["return"] > 230)

@@ -26,7 +26,6 @@ figures go to a new W&B run of ``job_type="report"`` under ``report/wandb``
 from __future__ import annotations
 
 import argparse
-import csv
 import shlex
 import sys
 from collections import defaultdict
@@ -38,7 +37,6 @@ import numpy as np
 
 from traced_rl.eval import figures
 from traced_rl.eval.aggregate import METRICS, aggregate, probability_of_improvement, score_matrix
-from traced_rl.eval.cli import COLUMNS
 from traced_rl.eval.figures import algo_order
 from traced_rl.eval.runs import (
     DOMAINS,
@@ -49,12 +47,17 @@ from traced_rl.eval.runs import (
     read_scalar,
     top_buffer_levels,
 )
+from traced_rl.eval.tables import (
+    METRIC_NAMES,
+    aggregate_markdown,
+    load_results,
+    md_table,
+    per_env_markdown,
+    per_env_table,
+)
 
-__all__ = ["load_results", "per_env_table", "emphasise", "make_report", "main"]
+__all__ = ["make_report", "main"]
 
-_TYPES = {"seed": int, "checkpoint": int, "episode": int, "return": float, "solved": float, "length": float,
-          "normalized_return": float}
-_METRIC_NAMES = {"median": "Median", "iqm": "IQM", "mean": "Mean", "optimality_gap": "Optimality gap"}
 _COMPLEXITY = {
     "maze": {"level_buffer/weighted_num_blocks": ("walls", "walls per level"),
              "level_buffer/weighted_shortest_path_length": ("shortest path to the goal", "steps")},
@@ -63,115 +66,6 @@ _COMPLEXITY = {
         "stair_height_low", "stair_height_high", "stair_steps")},
 }
 _BANDS = ("band_easy", "band_moderate", "band_challenging")
-
-
-def load_results(paths: Sequence[str | Path]) -> list[dict]:
-    """The rows of one or more results tables, typed; ``ValueError`` for an empty table,
-    missing columns or a mix of suites."""
-    rows: list[dict] = []
-    for path in map(Path, paths):
-        if not path.exists():
-            raise FileNotFoundError(f"results table {path} does not exist")
-        if path.suffix == ".parquet":
-            import pandas as pd
-
-            records = pd.read_parquet(path).astype({"run": str}).to_dict("records")
-            columns = set(records[0]) if records else set()
-        else:
-            with open(path, newline="") as f:
-                reader = csv.DictReader(f)
-                records, columns = list(reader), set(reader.fieldnames or ())
-        missing = [c for c in COLUMNS if c not in columns]
-        if not records:
-            raise ValueError(f"results table {path} has no rows")
-        if missing:
-            raise ValueError(f"results table {path} lacks the columns {missing} (is it from python -m traced_rl.eval?)")
-        for r in records:
-            rows.append({k: _TYPES[k](r[k]) if k in _TYPES else str(r[k]) for k in COLUMNS})
-    suites = sorted({r["suite"] for r in rows})
-    if len(suites) > 1:
-        raise ValueError(f"the results mix suites {suites}; report one suite at a time")
-    return rows
-
-
-def per_env_table(rows: Sequence[dict], value: str = "solved") -> dict[int, dict[str, dict[str, tuple]]]:
-    """``{checkpoint: {env (and "mean"): {algo: (mean, s.e., seeds)}}}`` of ``value``: the
-    per-seed mean over episodes, then mean and standard error across seeds (``mean``: of
-    each seed's mean over envs)."""
-    cell: dict[tuple, list[float]] = defaultdict(list)
-    for r in rows:
-        cell[r["checkpoint"], r["env"], r["algo"], r["seed"]].append(r[value])
-    per_seed = {k: float(np.mean(v)) for k, v in cell.items()}
-    envs = list(dict.fromkeys(r["env"] for r in rows))
-    out: dict[int, dict[str, dict[str, tuple]]] = {}
-    for ckpt in sorted({r["checkpoint"] for r in rows}):
-        table: dict[str, dict[str, tuple]] = {}
-        seeds = defaultdict(set)
-        for c, _, algo, seed in per_seed:
-            if c == ckpt:
-                seeds[algo].add(seed)
-        for env in [*envs, "mean"]:
-            table[env] = {}
-            for algo in algo_order(seeds):
-                if env == "mean":
-                    vals = [np.mean([per_seed[ckpt, e, algo, s] for e in envs if (ckpt, e, algo, s) in per_seed])
-                            for s in sorted(seeds[algo])]
-                else:
-                    vals = [per_seed[ckpt, env, algo, s] for s in sorted(seeds[algo]) if (ckpt, env, algo, s) in per_seed]
-                if vals:
-                    se = float(np.std(vals, ddof=1) / np.sqrt(len(vals))) if len(vals) > 1 else float("nan")
-                    table[env][algo] = (float(np.mean(vals)), se, len(vals))
-        out[ckpt] = table
-    return out
-
-
-def emphasise(values: dict[str, float], *, higher_is_better: bool = True) -> dict[str, str]:
-    """``{algo: "best" | "second"}``: ties share a rank; nothing when all are equal, and no
-    "second" that is also the worst (two distinct values)."""
-    distinct = sorted(set(values.values()), reverse=higher_is_better)
-    if len(distinct) < 2:
-        return {}
-    ranks = {distinct[0]: "best", **({distinct[1]: "second"} if len(distinct) > 2 else {})}
-    return {a: ranks[v] for a, v in values.items() if v in ranks}
-
-
-def _mark(text: str, rank: str | None) -> str:
-    return f"**{text}**" if rank == "best" else f"<u>{text}</u>" if rank == "second" else text
-
-
-def _md_table(header: Sequence[str], body: Sequence[Sequence[str]], align: str = "r") -> str:
-    rule = "--:" if align == "r" else "---"
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + [rule] * (len(header) - 1)) + "|"]
-    lines += ["| " + " | ".join(row) + " |" for row in body]
-    return "\n".join(lines)
-
-
-def _per_env_markdown(table: dict[str, dict[str, tuple]], digits: int) -> str:
-    algos = algo_order({a for env in table.values() for a in env})
-    body = []
-    for env, cells in table.items():
-        ranks = emphasise({a: round(v[0], digits) for a, v in cells.items()})
-        row = ["**mean**" if env == "mean" else env]
-        for a in algos:
-            if a not in cells:
-                row.append("–")
-                continue
-            mean, se, _ = cells[a]
-            text = f"{mean:.{digits}f}" + ("" if np.isnan(se) else f" ± {se:.{digits}f}")
-            row.append(_mark(text, ranks.get(a)))
-        body.append(row)
-    seeds = {a: max(c[a][2] for c in table.values() if a in c) for a in algos}
-    header = ["env", *(f"{figures.algo_style(a)[0]} ({seeds[a]} seed{'s' * (seeds[a] > 1)})" for a in algos)]
-    return _md_table(header, body)
-
-
-def _aggregate_markdown(table: dict[str, dict[str, tuple]]) -> str:
-    algos = algo_order(table)
-    ranks = {m: emphasise({a: round(table[a][m][0], 3) for a in algos}, higher_is_better=m != "optimality_gap")
-             for m in METRICS}
-    body = [[figures.algo_style(a)[0], *(_mark(f"{table[a][m][0]:.3f} [{table[a][m][1]:.3f}, {table[a][m][2]:.3f}]",
-                                               ranks[m].get(a)) for m in METRICS)] for a in algos]
-    return _md_table(["algorithm", *(_METRIC_NAMES[m] + (" ↓" if m == "optimality_gap" else "") for m in METRICS)], body)
 
 
 def _runs_of(rows: Sequence[dict], base: Path) -> dict[str, dict[int, Path | None]]:
@@ -249,12 +143,12 @@ def _tables(rep: _Report, rows: Sequence[dict], domain: Domain) -> None:
     for ckpt, table in solved.items():
         rep.add(f"## Solved rate per env at {ckpt} PPO updates", "",
                 "Fraction of episodes solved (mean ± s.e. over seeds); best in bold, second underlined.", "",
-                _per_env_markdown(table, 2), "")
+                per_env_markdown(table, 2), "")
     if domain.name == "bipedal":
         returns = per_env_table(rows, "return")
         rep.tables["mean_return"] = returns
         for ckpt, table in returns.items():
-            rep.add(f"## Mean return per terrain at {ckpt} PPO updates", "", _per_env_markdown(table, 1), "")
+            rep.add(f"## Mean return per terrain at {ckpt} PPO updates", "", per_env_markdown(table, 1), "")
 
 
 def _aggregates(rep: _Report, rows: Sequence[dict], domain: Domain, *, reps: int, seed: int) -> None:
@@ -273,9 +167,9 @@ def _aggregates(rep: _Report, rows: Sequence[dict], domain: Domain, *, reps: int
                 rep.summary[f"aggregate/{ckpt}/{algo}/{m}_ci_high"] = hi
         rep.add(f"## Aggregates at {ckpt} PPO updates", "",
                 f"rliable aggregates of the per-env {what} over seeds x envs, 95% stratified-bootstrap CIs "
-                f"({reps} resamples); optimality gap: lower is better.", "", _aggregate_markdown(table), "")
+                f"({reps} resamples); optimality gap: lower is better.", "", aggregate_markdown(table), "")
         rep.figure(f"aggregates_{ckpt}", figures.plot_intervals(
-            table, rep.out / f"aggregates_{ckpt}.png", metrics=METRICS, names=[_METRIC_NAMES[m] for m in METRICS],
+            table, rep.out / f"aggregates_{ckpt}.png", metrics=METRICS, names=[METRIC_NAMES[m] for m in METRICS],
             xlabel="solved rate" if domain.aggregate_value == "solved" else "return / 300"), "aggregate intervals")
         algos = algo_order(scores)
         pairs = [(a, b) for i, a in enumerate(algos) for b in algos[i + 1:]]
@@ -286,7 +180,7 @@ def _aggregates(rep: _Report, rows: Sequence[dict], domain: Domain, *, reps: int
                 rep.summary[f"probability_of_improvement/{ckpt}/{a}_vs_{b}"] = p
                 body.append([f"P({figures.algo_style(a)[0]} > {figures.algo_style(b)[0]})", f"{p:.3f} [{lo:.3f}, {hi:.3f}]"])
             rep.add("Probability of improvement (on a random env, ties count half):", "",
-                    _md_table(["comparison", "P [95% CI]"], body), "")
+                    md_table(["comparison", "P [95% CI]"], body), "")
 
 
 def _curves(runs: dict[str, dict[int, Path | None]], name: str) -> dict[str, list]:
@@ -332,7 +226,7 @@ def _band_table(rep: _Report, runs: dict[str, dict[int, Path | None]]) -> None:
             body.append([figures.algo_style(algo)[0], *(f"{v:.2f}" for v in mean)])
     if body:
         rep.add("## Curriculum difficulty bands", "", "Fraction of the level buffer in each band at the end of training "
-                "(mean over seeds).", "", _md_table(["algorithm", "easy", "moderate", "challenging"], body), "")
+                "(mean over seeds).", "", md_table(["algorithm", "easy", "moderate", "challenging"], body), "")
 
 
 def _first_runs(rep: _Report, runs: dict[str, dict[int, Path | None]]) -> dict[str, tuple[int, RunDir]]:

@@ -1,0 +1,136 @@
+"""The report's tables: reading results back, per-env mean ± s.e. over seeds, Markdown with
+the best in bold and the second underlined.
+
+    rows = load_results(["results.csv"])           # typed rows of python -m traced_rl.eval
+    table = per_env_table(rows)                    # {checkpoint: {env | "mean": {algo: (mean, se, seeds)}}}
+    print(per_env_markdown(table[10000], digits=2))
+"""
+
+from __future__ import annotations
+
+import csv
+from collections import defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from traced_rl.eval.aggregate import METRICS
+from traced_rl.eval.cli import COLUMNS
+from traced_rl.eval.figures import algo_order, algo_style
+
+__all__ = ["METRIC_NAMES", "load_results", "per_env_table", "emphasise", "md_table", "per_env_markdown",
+           "aggregate_markdown"]
+
+_TYPES = {"seed": int, "checkpoint": int, "episode": int, "return": float, "solved": float, "length": float,
+          "normalized_return": float}
+METRIC_NAMES = {"median": "Median", "iqm": "IQM", "mean": "Mean", "optimality_gap": "Optimality gap"}
+
+
+def load_results(paths: Sequence[str | Path]) -> list[dict]:
+    """The rows of one or more results tables, typed; ``ValueError`` for an empty table,
+    missing columns or a mix of suites."""
+    rows: list[dict] = []
+    for path in map(Path, paths):
+        if not path.exists():
+            raise FileNotFoundError(f"results table {path} does not exist")
+        if path.suffix == ".parquet":
+            import pandas as pd
+
+            records = pd.read_parquet(path).astype({"run": str}).to_dict("records")
+            columns = set(records[0]) if records else set()
+        else:
+            with open(path, newline="") as f:
+                reader = csv.DictReader(f)
+                records, columns = list(reader), set(reader.fieldnames or ())
+        missing = [c for c in COLUMNS if c not in columns]
+        if not records:
+            raise ValueError(f"results table {path} has no rows")
+        if missing:
+            raise ValueError(f"results table {path} lacks the columns {missing} (is it from python -m traced_rl.eval?)")
+        for r in records:
+            rows.append({k: _TYPES[k](r[k]) if k in _TYPES else str(r[k]) for k in COLUMNS})
+    suites = sorted({r["suite"] for r in rows})
+    if len(suites) > 1:
+        raise ValueError(f"the results mix suites {suites}; report one suite at a time")
+    return rows
+
+
+def per_env_table(rows: Sequence[dict], value: str = "solved") -> dict[int, dict[str, dict[str, tuple]]]:
+    """``{checkpoint: {env (and "mean"): {algo: (mean, s.e., seeds)}}}`` of ``value``: the
+    per-seed mean over episodes, then mean and standard error across seeds (``mean``: of
+    each seed's mean over envs)."""
+    cell: dict[tuple, list[float]] = defaultdict(list)
+    for r in rows:
+        cell[r["checkpoint"], r["env"], r["algo"], r["seed"]].append(r[value])
+    per_seed = {k: float(np.mean(v)) for k, v in cell.items()}
+    envs = list(dict.fromkeys(r["env"] for r in rows))
+    out: dict[int, dict[str, dict[str, tuple]]] = {}
+    for ckpt in sorted({r["checkpoint"] for r in rows}):
+        table: dict[str, dict[str, tuple]] = {}
+        seeds = defaultdict(set)
+        for c, _, algo, seed in per_seed:
+            if c == ckpt:
+                seeds[algo].add(seed)
+        for env in [*envs, "mean"]:
+            table[env] = {}
+            for algo in algo_order(seeds):
+                if env == "mean":
+                    vals = [np.mean([per_seed[ckpt, e, algo, s] for e in envs if (ckpt, e, algo, s) in per_seed])
+                            for s in sorted(seeds[algo])]
+                else:
+                    vals = [per_seed[ckpt, env, algo, s] for s in sorted(seeds[algo]) if (ckpt, env, algo, s) in per_seed]
+                if vals:
+                    se = float(np.std(vals, ddof=1) / np.sqrt(len(vals))) if len(vals) > 1 else float("nan")
+                    table[env][algo] = (float(np.mean(vals)), se, len(vals))
+        out[ckpt] = table
+    return out
+
+
+def emphasise(values: dict[str, float], *, higher_is_better: bool = True) -> dict[str, str]:
+    """``{algo: "best" | "second"}``: ties share a rank; nothing when all are equal, and no
+    "second" that is also the worst (two distinct values)."""
+    distinct = sorted(set(values.values()), reverse=higher_is_better)
+    if len(distinct) < 2:
+        return {}
+    ranks = {distinct[0]: "best", **({distinct[1]: "second"} if len(distinct) > 2 else {})}
+    return {a: ranks[v] for a, v in values.items() if v in ranks}
+
+
+def _mark(text: str, rank: str | None) -> str:
+    return f"**{text}**" if rank == "best" else f"<u>{text}</u>" if rank == "second" else text
+
+
+def md_table(header: Sequence[str], body: Sequence[Sequence[str]], align: str = "r") -> str:
+    rule = "--:" if align == "r" else "---"
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + [rule] * (len(header) - 1)) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in body]
+    return "\n".join(lines)
+
+
+def per_env_markdown(table: dict[str, dict[str, tuple]], digits: int) -> str:
+    algos = algo_order({a for env in table.values() for a in env})
+    body = []
+    for env, cells in table.items():
+        ranks = emphasise({a: round(v[0], digits) for a, v in cells.items()})
+        row = ["**mean**" if env == "mean" else env]
+        for a in algos:
+            if a not in cells:
+                row.append("–")
+                continue
+            mean, se, _ = cells[a]
+            text = f"{mean:.{digits}f}" + ("" if np.isnan(se) else f" ± {se:.{digits}f}")
+            row.append(_mark(text, ranks.get(a)))
+        body.append(row)
+    seeds = {a: max(c[a][2] for c in table.values() if a in c) for a in algos}
+    header = ["env", *(f"{algo_style(a)[0]} ({seeds[a]} seed{'s' * (seeds[a] > 1)})" for a in algos)]
+    return md_table(header, body)
+
+
+def aggregate_markdown(table: dict[str, dict[str, tuple]]) -> str:
+    algos = algo_order(table)
+    ranks = {m: emphasise({a: round(table[a][m][0], 3) for a in algos}, higher_is_better=m != "optimality_gap")
+             for m in METRICS}
+    body = [[algo_style(a)[0], *(_mark(f"{table[a][m][0]:.3f} [{table[a][m][1]:.3f}, {table[a][m][2]:.3f}]",
+                                               ranks[m].get(a)) for m in METRICS)] for a in algos]
+    return md_table(["algorithm", *(METRIC_NAMES[m] + (" ↓" if m == "optimality_gap" else "") for m in METRICS)], body)
