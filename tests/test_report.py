@@ -52,7 +52,7 @@ def runs(tmp_path_factory) -> dict[str, Path]:
 def results(runs, tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("eval") / "results.csv"
     done = module("traced_rl.eval", str(runs["accel"]), str(runs["dr"]), "--envs", *ENVS, "--episodes", "3",
-                  "--checkpoint", "2", "4", "--out", str(path))
+                  "--checkpoint", "2", "4", "--out", str(path), "--report", str(path.parent / "report"))
     assert done.returncode == 0, done.stderr[-3000:]
     return path
 
@@ -129,10 +129,13 @@ def test_eval_bad_inputs_fail_before_any_episode(runs, tmp_path, capsys):
 
 # ------------------------------------------------------------------ report
 def test_report_end_to_end(results, tmp_path):
+    """The report the eval CLI's --report wrote (2000 resamples), then the report command itself."""
+    assert (results.parent / "report" / "README.md").exists()
     out = tmp_path / "report"
     done = module("traced_rl.report", str(results), "--out", str(out), "--reps", "100", "--wandb", "offline")
     assert done.returncode == 0, done.stderr[-3000:]
     text = (out / "README.md").read_text()
+    assert (results.parent / "report" / "README.md").read_text().split("\n")[4:12] == text.split("\n")[4:12]
     for ckpt in (2, 4):
         section = text.split(f"## Solved rate per env at {ckpt} PPO updates")[1].split("##")[0]
         table = [line for line in section.splitlines() if line.startswith("|")]
@@ -153,7 +156,10 @@ def test_report_end_to_end(results, tmp_path):
     assert len(gifs) == 4 and all(g.split("_")[1] in ("accel", "dr") for g in gifs)  # 2 algos x the 2 envs
     frames = iio.imread(out / gifs[0])
     assert frames.ndim == 4 and frames.shape[0] > 1 and frames.shape[3] == 3
-    assert list((out / "wandb").glob("offline-run-*/run-*.wandb"))  # the W&B report run
+    wandb_run = next((out / "wandb").glob("offline-run-*"))  # the W&B report run, with the figures as media
+    assert list(wandb_run.glob("run-*.wandb"))
+    logged = {p.name.split("_")[0] for p in (wandb_run / "files" / "media" / "images" / "report").glob("*.png")}
+    assert logged >= {"aggregates", "heldout", "complexity", "gallery"}
 
 
 def synthetic_rows(solved: dict[tuple[str, int, str], list[int]], suite: str = "minigrid") -> list[dict]:

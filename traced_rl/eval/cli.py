@@ -16,7 +16,9 @@ maze: 1). ``.csv`` or ``.parquet`` (needs ``pyarrow``). Deterministic given ``--
 entry's episodes start from the same torch seed, whatever else is evaluated.
 
 Everything is checked before the first episode (run dirs, checkpoints, one domain, the
-suite); the output is written at the end, atomically.
+suite); the output is written at the end, atomically. ``--report DIR`` goes on to write the
+report (:mod:`traced_rl.eval.report`) from it: one command from run dirs to tables, figures
+and the W&B report run.
 """
 
 from __future__ import annotations
@@ -157,6 +159,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
     parser.add_argument("--out", type=Path, required=True, help="results table, .csv or .parquet")
+    parser.add_argument("--report", type=Path, default=None, metavar="DIR",
+                        help="then write the report there, as python -m traced_rl.report OUT --out DIR (W&B offline)")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     try:
@@ -171,4 +175,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     write_rows(rows, args.out)
     print(f"wrote {args.out}: {len(rows)} episodes of {len(runs)} runs on suite {suite!r}")
+    if args.report is not None:
+        from traced_rl.eval.report import main as report
+
+        return report([str(args.out), "--out", str(args.report)])
     return 0
