@@ -225,6 +225,10 @@ def test_report_bad_inputs(tmp_path, capsys):
         load_results([write(mixed, tmp_path / "mixed.csv")])
     with pytest.raises(FileNotFoundError, match="does not exist"):
         load_results([tmp_path / "nope.csv"])
+    good = write(synthetic_rows({("accel", 0, "SimpleCrossing"): [1]}), tmp_path / "good.csv")
+    with pytest.raises(ValueError, match=r"--gif-envs \['Atlantis'\] are not in suite"):
+        make_report([good], tmp_path / "nothing", wandb="off", gif_envs=["Atlantis"])
+    assert not (tmp_path / "nothing").exists()  # checked before anything is written
 
 
 # ------------------------------------------------------------------ BipedalWalker

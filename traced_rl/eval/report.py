@@ -103,12 +103,20 @@ def make_report(results: Sequence[str | Path], out: str | Path, *, reps: int = 2
     rows = load_results(results)
     if wandb not in ("off", "offline", "online"):
         raise ValueError(f"--wandb must be off, offline or online, got {wandb!r}")
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     suite = rows[0]["suite"]
     domain = next((d for d in DOMAINS.values() if suite in d.suites), None)
     if domain is None:
         raise ValueError(f"suite {suite!r} belongs to no known domain")
+    from traced_rl.envs.suites import load_suite
+
+    unknown = [e for e in gif_envs or () if e not in load_suite(suite)]
+    if unknown:  # before any file is written
+        raise ValueError(f"--gif-envs {unknown} are not in suite {suite!r}: {list(load_suite(suite))}")
+    for n in (reps, gif_tries, gallery_size):
+        if n < 1:
+            raise ValueError(f"--reps, --gif-tries and --gallery-size must be >= 1, got {n}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
     runs = _runs_of(rows, Path(results[0]).parent)
     rep = _Report(out)
     checkpoints = sorted({r["checkpoint"] for r in rows})
@@ -170,7 +178,7 @@ def _aggregates(rep: _Report, rows: Sequence[dict], domain: Domain, *, reps: int
                 f"({reps} resamples); optimality gap: lower is better.", "", aggregate_markdown(table), "")
         rep.figure(f"aggregates_{ckpt}", figures.plot_intervals(
             table, rep.out / f"aggregates_{ckpt}.png", metrics=METRICS, names=[METRIC_NAMES[m] for m in METRICS],
-            xlabel="solved rate" if domain.aggregate_value == "solved" else "return / 300"), "aggregate intervals")
+            xlabel="solved rate" if domain.aggregate_value == "solved" else what), "aggregate intervals")
         algos = algo_order(scores)
         pairs = [(a, b) for i, a in enumerate(algos) for b in algos[i + 1:]]
         if pairs:
@@ -275,12 +283,13 @@ def _episodes(rep: _Report, runs, domain: Domain, rows, envs: Sequence[str] | No
             if r["checkpoint"] == last:
                 rate[r["env"]].append(r["solved"])
         envs = sorted(rate, key=lambda e: -np.mean(rate[e]))[:2]
-    unknown = [e for e in envs if e not in suite]
-    if unknown:
-        raise ValueError(f"--gif-envs {unknown} are not in suite {rows[0]['suite']!r}: {list(suite)}")
     made = []
     for algo, (seed, run) in _first_runs(rep, runs).items():
-        ckpt = max(c for c in (r["checkpoint"] for r in rows if r["algo"] == algo) if c in run.snapshots)
+        ckpt = max((r["checkpoint"] for r in rows if r["algo"] == algo and r["checkpoint"] in run.snapshots),
+                   default=None)
+        if ckpt is None:
+            rep.notes.append(f"{run.path} has none of the evaluated checkpoints as a snapshot: no GIF of {algo}")
+            continue
         student = load_student(run, ckpt)
         for env in envs:
             gif = rep.out / f"episode_{algo}_{env}.gif"
