@@ -71,6 +71,8 @@ def plot_intervals(table: Mapping[str, Mapping[str, tuple[float, float, float]]]
         metric_names=list(names), algorithms=list(labels), colors={lab: algo_style(a)[1] for lab, a in labels.items()},
         xlabel=xlabel, subfigure_width=3.6, row_height=0.5, xlabel_y_coordinate=-0.9 / (len(algos) + 1) - 0.15)
     for i, ax in enumerate(np.ravel(axes)):
+        for row, a in enumerate(algos):  # a coloured dot: visible also where the CI has no width (one run)
+            ax.plot(point[a][i], row, marker="o", markersize=5, color=algo_style(a)[1], zorder=3)
         lo = min(interval[a][0, i] for a in algos)
         hi = max(interval[a][1, i] for a in algos)
         if hi - lo >= 0.2 and lo >= 0 and hi <= 1:  # the whole [0, 1] scale, comparable across panels
@@ -167,7 +169,8 @@ def plot_maze_gallery(levels, weights: torch.Tensor, path: str | Path, *, title:
         if i < k:
             ax.imshow(render_level(levels[i], tile=10), interpolation="nearest")
             sp = int(m["shortest_path_length"][i])
-            ax.set_title(f"P={float(weights[i]):.3f}\n{int(m['num_blocks'][i])} walls, path {sp}", fontsize=8)
+            walls = int(m["num_blocks"][i])
+            ax.set_title(f"P={float(weights[i]):.3f}\n{walls} wall{'s' * (walls != 1)}, path {sp}", fontsize=8)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return _save(fig, Path(path))
