@@ -144,7 +144,9 @@ def write_rows(rows: Sequence[dict], path: str | Path) -> Path:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m traced_rl.eval", description="Zero-shot evaluation of training runs (run dirs) on a held-out suite: one row per episode.",
+    parser = argparse.ArgumentParser(prog="python -m traced_rl.eval",
+                                     description="Zero-shot evaluation of training runs (run dirs) on a held-out "
+                                                 "suite: one row per episode.",
                                      epilog="Writes one row per episode; see `python -m traced_rl.report` for tables "
                                             "and figures.")
     parser.add_argument("runs", nargs="+", type=Path, help="run dirs (each one seed of one algorithm)")

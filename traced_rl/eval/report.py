@@ -316,7 +316,9 @@ def _episodes(rep: _Report, runs, domain: Domain, rows, envs: Sequence[str] | No
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m traced_rl.report", description="Paper-style tables, aggregates and figures (report/README.md) from python -m traced_rl.eval results.")
+    parser = argparse.ArgumentParser(prog="python -m traced_rl.report",
+                                     description="Paper-style tables, aggregates and figures (report/README.md) "
+                                                 "from python -m traced_rl.eval results.")
     parser.add_argument("results", nargs="+", type=Path, help="tables written by python -m traced_rl.eval")
     parser.add_argument("--out", type=Path, required=True, help="report folder (README.md and figures)")
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples (default 2000)")
