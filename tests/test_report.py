@@ -103,6 +103,20 @@ def test_eval_is_deterministic_and_each_env_independent_of_the_others(results, r
     assert [r["checkpoint"] for r in evaluate_runs(run, "minigrid", 1, envs=["FourRooms"], progress=False)] == [4]
 
 
+def test_eval_cli_reproduces_the_recipes_own_evaluation(runs):
+    """The recipe evaluated at 2 and 4 updates with eval.episodes=2, seed 0: the CLI on the
+    snapshots with the same episodes and seed gives the logged numbers exactly."""
+    run = load_run(runs["accel"])
+    rows = evaluate_runs([run], "minigrid", 2, checkpoints=[2, 4], envs=ENVS, seed=0, progress=False)
+    for ckpt in (2, 4):
+        for env in ENVS:
+            got = [r for r in rows if r["checkpoint"] == ckpt and r["env"] == env]
+            logged = dict(read_scalar(runs["accel"], f"eval/{env}/mean_length"))[ckpt]
+            assert np.mean([r["length"] for r in got]) == pytest.approx(logged)
+            logged = dict(read_scalar(runs["accel"], f"eval/{env}/solved_rate"))[ckpt]
+            assert np.mean([r["solved"] for r in got]) == pytest.approx(logged)
+
+
 def test_eval_bad_inputs_fail_before_any_episode(runs, tmp_path, capsys):
     out = tmp_path / "r.csv"
     cases = [

@@ -100,10 +100,8 @@ def evaluate_runs(runs: Sequence[RunDir], suite: str, episodes: int, *, checkpoi
             student = load_student(run, updates, device=device)
             for name, entry in entries.items():
                 bar.set_description(f"{run.algo} seed {run.seed} @ {updates}: {name}")
-                with torch.random.fork_rng(devices=[]):
-                    torch.manual_seed(seed)
-                    stats = run_episodes(student.actor, entry, episodes, seed=seed, deterministic=deterministic,
-                                         env_transforms=student.env_transforms, device=device)
+                stats = run_episodes(student.actor, entry, episodes, seed=seed, deterministic=deterministic,
+                                     env_transforms=student.env_transforms, device=device)
                 for i, (ret, solved, length) in enumerate(zip(stats["return"].tolist(), stats["solved"].tolist(),
                                                               stats["length"].tolist(), strict=True)):
                     rows.append({"algo": run.algo, "seed": run.seed, "checkpoint": updates, "env": name,

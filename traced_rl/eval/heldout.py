@@ -15,6 +15,9 @@ Returns are the env's raw rewards: the eval envs carry no reward scaling.
 
 It never disturbs training: its envs are new (their own level slots and recurrent
 states, through ``env_transforms``), and the global torch RNG is restored afterwards.
+Every entry starts from torch seed ``seed``, so an entry's result does not depend on the
+others, and the recipe's ``eval/`` metrics at a checkpoint equal what
+``python -m traced_rl.eval --seed <run seed> --episodes <eval.episodes>`` gives for it.
 """
 
 from __future__ import annotations
@@ -60,6 +63,9 @@ def run_episodes(actor, entry: Any, episodes: int, *, seed: int = 0, determinist
     env slot, and return each one's ``return``, ``length`` (``float[episodes]``) and
     ``solved`` (``bool[episodes]``: ended with a return above the entry's ``solved_threshold``).
 
+    Deterministic given ``seed``: it seeds the env, the levels and the torch RNG the policy
+    samples from (the global torch RNG is restored afterwards).
+
     Args:
         env_transforms: returns extra env transforms (e.g. ``[agent.primer()]`` for an LSTM
             student); ``InitTracker`` is always added.
@@ -69,7 +75,8 @@ def run_episodes(actor, entry: Any, episodes: int, *, seed: int = 0, determinist
     try:
         td = env.reset(levels=entry.levels(episodes, seed=seed)) if _has_levels(entry) else env.reset()
         mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
-        with torch.no_grad(), set_exploration_type(mode):
+        with torch.random.fork_rng(devices=[]), torch.no_grad(), set_exploration_type(mode):
+            torch.manual_seed(seed)  # the policy's samples: the same for this entry whatever ran before
             batch = env.rollout(entry.max_steps, actor, tensordict=td, auto_reset=False,
                                 break_when_any_done=False, break_when_all_done=True)
     finally:
@@ -106,12 +113,10 @@ def evaluate_suite(actor, suite: str | dict[str, Any] = "minigrid", episodes: in
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     entries = load_suite(suite) if isinstance(suite, str) else suite
     out: dict[str, float] = {}
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        for name, entry in entries.items():
-            for key, value in evaluate_entry(actor, entry, episodes, seed=seed, deterministic=deterministic,
-                                             env_transforms=env_transforms, device=device).items():
-                out[f"{name}/{key}"] = value
+    for name, entry in entries.items():
+        for key, value in evaluate_entry(actor, entry, episodes, seed=seed, deterministic=deterministic,
+                                         env_transforms=env_transforms, device=device).items():
+            out[f"{name}/{key}"] = value
     for key in ("solved_rate", "mean_return", "mean_length"):
         values = [out[f"{name}/{key}"] for name in entries]
         out[f"mean/{key}"] = sum(values) / len(values)
