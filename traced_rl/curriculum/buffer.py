@@ -126,6 +126,16 @@ class LevelBuffer:
         """Replay probability of every slot, ``float[N]`` (0 for empty slots)."""
         return self.sampler.weights()
 
+    def top_levels(self, n: int):
+        """The ``k = min(n, levels with weight > 0)`` levels most likely to be replayed and
+        their replay probabilities (``float[k]``, descending); ``None`` when ``k == 0``."""
+        weights = self.level_weights()
+        k = min(n, int((weights > 0).sum()))
+        if k == 0:
+            return None
+        top = torch.topk(weights, k)
+        return self.levels(top.indices), top.values
+
     # ------------------------------------------------------------------ replay
     def sample_replay_decision(self) -> bool:
         """Whether this cycle replays (else: new levels). ``fixed``: with ``replay_prob`` once

@@ -25,9 +25,7 @@ from __future__ import annotations
 
 import argparse
 import csv
-import os
 import sys
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -37,6 +35,7 @@ from tqdm import tqdm
 from traced_rl.envs.suites import SUITES, load_suite
 from traced_rl.eval.heldout import run_episodes
 from traced_rl.eval.runs import DOMAINS, RunDir, load_run, load_student
+from traced_rl.train.checkpoint import atomic_write
 
 __all__ = ["COLUMNS", "check_runs", "evaluate_runs", "write_rows", "main"]
 
@@ -113,32 +112,31 @@ def evaluate_runs(runs: Sequence[RunDir], suite: str, episodes: int, *, checkpoi
     return rows
 
 
+def _check_out(path: Path) -> None:
+    if path.suffix not in (".csv", ".parquet"):
+        raise ValueError(f"--out must end in .csv or .parquet, got {path}")
+
+
 def write_rows(rows: Sequence[dict], path: str | Path) -> Path:
     """Write the rows to ``path`` (``.csv`` or ``.parquet``) atomically."""
     path = Path(path)
-    if path.suffix not in (".csv", ".parquet"):
-        raise ValueError(f"--out must end in .csv or .parquet, got {path}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    os.close(fd)
-    try:
+    _check_out(path)
+
+    def write(tmp: str) -> None:
         if path.suffix == ".csv":
             with open(tmp, "w", newline="") as f:
                 writer = csv.DictWriter(f, fieldnames=COLUMNS)
                 writer.writeheader()
                 writer.writerows(rows)
-        else:
-            import pandas as pd
+            return
+        import pandas as pd
 
-            try:
-                pd.DataFrame(list(rows), columns=list(COLUMNS)).to_parquet(tmp, index=False)
-            except ImportError as err:
-                raise ImportError(f"writing {path} needs pyarrow (pip install pyarrow), or use a .csv") from err
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-    return path
+        try:
+            pd.DataFrame(list(rows), columns=list(COLUMNS)).to_parquet(tmp, index=False)
+        except ImportError as err:
+            raise ImportError(f"writing {path} needs pyarrow (pip install pyarrow), or use a .csv") from err
+
+    return atomic_write(path, write)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -164,8 +162,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     try:
-        if args.out.suffix not in (".csv", ".parquet"):
-            raise ValueError(f"--out must end in .csv or .parquet, got {args.out}")
+        _check_out(args.out)
         runs = [load_run(p) for p in args.runs]
         suite = check_runs(runs, args.suite)
         rows = evaluate_runs(runs, suite, args.episodes, checkpoints=args.checkpoint, envs=args.envs, seed=args.seed,

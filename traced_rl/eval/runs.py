@@ -169,12 +169,7 @@ def top_buffer_levels(run: RunDir, updates: int | None = None, n: int = 16) -> t
 
     buffer = make_level_buffer(run.config, algorithm_spec(run.algo), seed=0)
     buffer.load_state_dict(state)
-    weights = buffer.level_weights()
-    k = min(n, int((weights > 0).sum()))
-    if k == 0:
-        return None
-    top = torch.topk(weights, k)
-    return buffer.levels(top.indices), top.values
+    return buffer.top_levels(n)
 
 
 def read_scalar(run_dir: str | Path, name: str) -> list[tuple[int, float]]:

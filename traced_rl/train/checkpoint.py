@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +26,7 @@ import torch
 
 from traced_rl.train.common import UEDRun
 
-__all__ = ["RESUME_IGNORED_KEYS", "SNAPSHOT_DIR", "run_state", "load_run_state", "save_checkpoint", "load_checkpoint",
+__all__ = ["RESUME_IGNORED_KEYS", "SNAPSHOT_DIR", "atomic_write", "run_state", "load_run_state", "save_checkpoint", "load_checkpoint",
            "snapshot_path", "save_snapshot"]
 
 #: config keys that may differ between a checkpoint and the run that resumes it
@@ -84,18 +85,24 @@ def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def _atomic_save(obj: Any, path: str | Path) -> Path:
+def atomic_write(path: str | Path, write: Callable[[str], None]) -> Path:
+    """``write(tmp)`` into a temp file beside ``path``, then rename it to ``path``: a crash or an
+    error leaves the previous file (or none) intact, never half a file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     os.close(fd)
     try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)  # atomic on POSIX: a crash leaves the previous file intact
+        write(tmp)
+        os.replace(tmp, path)  # atomic on POSIX
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
     return path
+
+
+def _atomic_save(obj: Any, path: str | Path) -> Path:
+    return atomic_write(path, lambda tmp: torch.save(obj, tmp))
 
 
 def save_checkpoint(path: str | Path, run: UEDRun, cfg: dict) -> Path:

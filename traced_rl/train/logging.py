@@ -66,17 +66,13 @@ def log_top_levels(buffer, path: str | Path, logger=None, step: int | None = Non
 
     Returns the PNG's path, or ``None`` (with a warning) when the ``viz`` extra is missing.
     """
-    import torch
-
     from traced_rl.envs.maze.render import save_level_grid
 
-    weights = buffer.level_weights()
-    k = min(n, int((weights > 0).sum()))
-    if k == 0:
+    top = buffer.top_levels(n)
+    if top is None:
         return None
-    top = torch.topk(weights, k).indices
     try:
-        path = save_level_grid(buffer.levels(top), path, ncols=4)
+        path = save_level_grid(top[0], path, ncols=4)
     except ImportError as err:
         warnings.warn(str(err), stacklevel=2)
         return None
