@@ -1,8 +1,9 @@
 # TRACED and its baselines on the maze: the paper's hyperparameters are the defaults.
 # python recipes/traced_maze.py algo=accel updates=200 seed=3
 algo: traced          # dr | plr | accel | accel_atpl | traced_no_atpl | traced
-preset: paper         # paper | reference: the level buffer's switches (docs/curriculum.md) and every
-                      # null below (heads, bootstrap, reduction) follow the paper or the official code
+preset: reference     # reference (the official code, which produced the paper's published numbers) |
+                      # paper (the paper's text, Alg. 1): the level buffer's switches (docs/curriculum.md)
+                      # and every null below follow the official code or the paper
 updates: 10000        # PPO updates (replay cycles; DR: every cycle)
 seed: 0
 device: cpu
@@ -15,6 +16,7 @@ env:
   view_size: 5
   max_walls: 60       # DR / PLR new levels: U{0..max_walls-1} walls
   num_edits: 5        # ACCEL editor
+  randomize_start_dir: null  # re-draw the start direction at every level load; null: reference true, paper false
 
 collector:
   num_envs: 16
@@ -47,6 +49,8 @@ level_buffer:
   replay_prob: 0.8
   min_fill: 0.5
   num_parents: 4
+  replay_draws: null  # episode (a new buffer draw at every episode end) | rollout (one level per slot
+                      # and replay rollout); null: reference episode, paper rollout
 
 scores:
   value_score: pvl    # pvl | maxmc | value_l1 | entropy

@@ -4,7 +4,9 @@ A small vocabulary (as JaxUED's level sampler), every tensor shape given:
 
 * ``sample_replay_decision() -> bool``: replay now, or make new levels?
 * ``sample_replay_levels(n) -> (indices int64[n], levels[n])``: draws by Task Priority;
-* ``insert_batch(levels[B], scores float[B], extras) -> indices int64[B]`` (−1 = rejected);
+* ``observe(n) -> stamps int64[n]``: stamp ``n`` unseen levels before their rollout;
+* ``insert_batch(levels[B], scores float[B], extras, observed=stamps[B]) -> indices int64[B]``
+  (−1 = rejected);
 * ``update_batch(indices int64[B], scores float[B], extras)``: new scores of replayed levels;
 * ``replace_batch(indices, levels, scores, extras)``: children take their parents' slots;
 * ``end_replay_cycle() -> dict``: Co-Learnability once per replay cycle;
@@ -82,6 +84,7 @@ class LevelBuffer:
         self._slots_by_hash: dict[int, set[int]] = {}  # fingerprint -> slots holding it
         self._level_type: type | None = None  # the tensorclass of the levels, restored on reads
         self._next_id = 0
+        self._observed = 0  # unseen levels observed so far (the official running_sample_count)
         self.counters = {"inserted": 0, "rejected": 0, "duplicates": 0, "evicted": 0, "replaced": 0,
                          "updated": 0, "replay_decisions": 0, "replays": 0}
 
@@ -162,15 +165,27 @@ class LevelBuffer:
         return indices, self._wrap(self._rb[indices])
 
     # ------------------------------------------------------------------ writes
+    def observe(self, n: int) -> torch.Tensor:
+        """Stamp ``n`` unseen levels (new levels or children, before their rollout).
+
+        With ``insert_staleness="observed"`` a level inserted later starts with staleness
+        ``observed so far − its stamp`` (spec §1.5: the official ``running_sample_count −
+        timestamp``, 0..n−1 for a batch of ``n``), else 0. Returns ``int64[n]`` stamps."""
+        stamps = torch.arange(self._observed + 1, self._observed + n + 1, dtype=torch.int64)
+        self._observed += n
+        return stamps
+
     def _level_hash(self, levels: TensorDictBase) -> torch.Tensor:
         """An int64 fingerprint per level (collisions are re-checked exactly); zeros when
         ``dedup`` is off (nothing reads them then)."""
         if not self.config.dedup:
             return torch.zeros(levels.shape[0], dtype=torch.int64)
         td = levels.to_tensordict() if hasattr(levels, "to_tensordict") else levels
-        flat = torch.cat([v.reshape(v.shape[0], -1).to(torch.int64) if not v.is_floating_point()
-                          else v.reshape(v.shape[0], -1).double().view(torch.int64)
-                          for _, v in sorted(td.items(True, True), key=lambda kv: str(kv[0]))], 1)
+        # flatten(1), not reshape(B, -1): an empty batch (no level scored) must work too
+        rows = [v.flatten(1) if v.dim() > 1 else v.unsqueeze(1)
+                for _, v in sorted(td.items(True, True), key=lambda kv: str(kv[0]))]
+        flat = torch.cat([v.to(torch.int64) if not v.is_floating_point() else v.double().view(torch.int64)
+                          for v in rows], 1)
         width = flat.shape[1]
         if self._hash_weights is None or self._hash_weights.numel() != width:
             self._hash_weights = torch.randint(-(2**62), 2**62, (width,), generator=torch.Generator().manual_seed(0))
@@ -229,7 +244,7 @@ class LevelBuffer:
         self._hash[slot_t] = hashes[row_t]
 
     def insert_batch(self, levels, scores: torch.Tensor, extras: dict[str, torch.Tensor] | None = None,
-                     kind: str = "new") -> torch.Tensor:
+                     kind: str = "new", observed: torch.Tensor | None = None) -> torch.Tensor:
         """Offer new levels to the buffer, one after another.
 
         Each goes to an empty slot while there is one; in a full buffer, ``eviction="paper"``
@@ -241,11 +256,19 @@ class LevelBuffer:
         Args:
             levels: ``[B]`` levels; scores: ``float[B]``; extras: ``name -> [B]`` per-slot values.
             kind: ``"new"`` or ``"edit"`` (for Co-Learnability bookkeeping).
+            observed: ``int64[B]`` stamps from :meth:`observe` (the inserted levels' initial
+                staleness with ``insert_staleness="observed"``; ignored otherwise).
 
         Returns:
             ``int64[B]`` slot of each level, −1 where rejected.
         """
         scores, extras, n = self._check_batch(levels, scores, extras)
+        fresh = [0.0] * n  # initial staleness of each newcomer
+        if observed is not None and self.config.insert_staleness == "observed":
+            observed = torch.as_tensor(observed, dtype=torch.int64).reshape(-1)
+            if observed.numel() != n:
+                raise ValueError(f"{observed.numel()} observation stamps for {n} levels")
+            fresh = (self._observed - observed).clamp_min(0).double().tolist()
         self._remember_type(levels)
         hashes = self._level_hash(levels)
         metrics = self.level_metrics(levels) if self.level_metrics is not None else {}
@@ -302,7 +325,7 @@ class LevelBuffer:
             if slot < stored or slot in occupant:
                 self.counters["evicted"] += 1
             occupant[slot] = b
-            s.staleness.numpy()[slot] = 0.0
+            s.staleness.numpy()[slot] = fresh[b]
             self._ids.numpy()[slot] = self._next_id
             self._next_id += 1
             written.append(slot)
@@ -436,6 +459,7 @@ class LevelBuffer:
     def _extra_state(self) -> dict[str, Any]:
         return {"config": self.config.to_dict(), "colearn": self.colearn.state_dict(),
                 "ids": self._ids.clone(), "hash": self._hash.clone(), "next_id": self._next_id,
+                "observed": self._observed,
                 "rng": self.rng.get_state(), "counters": dict(self.counters), "level_type": self._level_type}
 
     def _check_config(self, saved: dict[str, Any], source: str) -> None:
@@ -451,6 +475,7 @@ class LevelBuffer:
         for slot in self.sampler.valid.nonzero().squeeze(-1).tolist():
             self._slots_by_hash.setdefault(int(self._hash[slot]), set()).add(slot)
         self._next_id = int(extra["next_id"])
+        self._observed = int(extra.get("observed", 0))
         self.rng.set_state(extra["rng"])
         self.counters = dict(extra["counters"])
         self._level_type = extra.get("level_type")

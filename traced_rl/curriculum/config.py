@@ -13,6 +13,8 @@ spec section behind each.
 | ``children`` | ``replace``: a child replaces its parent | ``compete``: children are inserted like new levels |
 | ``dedup`` | ``False`` | ``True``: an identical level updates the buffered one |
 | ``rank_over`` | ``occupied`` slots | ``all`` slots, empty ones with score 0 (spec §1.5) |
+| ``replay_draws`` | ``rollout``: one level per slot and replay rollout (Alg. 1) | ``episode``: a new draw at every episode end (spec §3.1) |
+| ``insert_staleness`` | ``zero`` | ``observed``: draws counter − the level's observation stamp (spec §1.5) |
 """
 
 from __future__ import annotations
@@ -24,9 +26,11 @@ __all__ = ["CurriculumConfig", "PRESETS"]
 
 PRESETS: dict[str, dict[str, object]] = {
     "paper": dict(colearnability="paper", replay_schedule="fixed", eviction="paper", edit_selection="paper",
-                  children="replace", dedup=False, rank_over="occupied"),
+                  children="replace", dedup=False, rank_over="occupied", replay_draws="rollout",
+                  insert_staleness="zero"),
     "reference": dict(colearnability="reference", replay_schedule="proportionate", eviction="reference",
-                      edit_selection="reference", children="compete", dedup=True, rank_over="all"),
+                      edit_selection="reference", children="compete", dedup=True, rank_over="all",
+                      replay_draws="episode", insert_staleness="observed"),
 }
 
 _CHOICES: dict[str, tuple[object, ...]] = {
@@ -37,6 +41,8 @@ _CHOICES: dict[str, tuple[object, ...]] = {
     "children": ("replace", "compete"),
     "dedup": (True, False),
     "rank_over": ("occupied", "all"),
+    "replay_draws": ("episode", "rollout"),
+    "insert_staleness": ("zero", "observed"),
 }
 
 
@@ -68,6 +74,8 @@ class CurriculumConfig:
     children: str | None = None
     dedup: bool | None = None
     rank_over: str | None = None
+    replay_draws: str | None = None
+    insert_staleness: str | None = None
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:

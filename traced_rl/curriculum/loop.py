@@ -17,6 +17,11 @@ levels by Task Priority, roll out, PPO update (the scores are computed meanwhile
 the buffer's scores, Co-Learnability, then (ACCEL family) edit the selected levels, roll
 out the children without gradient, score them and put them in the buffer (replacing their
 parents, or competing like new levels: the buffer config's ``children`` switch).
+
+In a replay rollout a slot either keeps its level for the whole rollout
+(``replay_draws="rollout"``, paper Alg. 1) or draws a new one from the buffer at every
+episode end (``"episode"``, the official runner; :class:`~traced_rl.curriculum.replay.BufferLevelSource`).
+New-level and child rollouts always restart their own level.
 """
 
 from __future__ import annotations
@@ -35,6 +40,8 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from traced_rl.agents.ppo import PPO
 from traced_rl.curriculum.buffer import LevelBuffer
 from traced_rl.curriculum.editing import reference_edit_statistic, select_for_editing
+from traced_rl.curriculum.replay import REPLAY_DRAWS, BufferLevelSource
+from traced_rl.envs.level_source import LevelSource, use_level_source
 from traced_rl.scoring.episodes import find_episodes
 from traced_rl.scoring.regret import RegretScore
 
@@ -93,6 +100,8 @@ class UEDLoop:
             :class:`~traced_rl.envs.transforms.ReturnScaling`: returns in the env's units).
         solved_threshold: an episode is solved iff its return exceeds this (0 mazes, 230 BipedalWalker).
         buffer_metrics: ``buffer -> {name: float}``, more ``level_buffer/`` metrics every cycle.
+        replay_draws: ``"rollout"`` (one level per slot and replay rollout) or ``"episode"``
+            (a new Task-Priority draw at every episode end of a replay rollout).
 
     ``env`` may have a batch of several dims (a ``ParallelEnv`` of ``[workers, envs]``): its
     slots are numbered row-major, and rollouts are flattened to ``[num_envs, T]``.
@@ -101,9 +110,12 @@ class UEDLoop:
     def __init__(self, env, actor, ppo: PPO, *, algo: str, generator, editor=None,
                  buffer: LevelBuffer | None = None, regret: RegretScore, rollout_length: int = 256,
                  num_parents: int = 4, return_key: NestedKey = ("next", "reward"), solved_threshold: float = 0.0,
-                 buffer_metrics: Callable[[LevelBuffer], dict[str, float]] | None = None):
+                 buffer_metrics: Callable[[LevelBuffer], dict[str, float]] | None = None,
+                 replay_draws: str = "rollout"):
         if algo not in ALGORITHMS:
             raise ValueError(f"unknown algo {algo!r}; choose from {sorted(ALGORITHMS)}")
+        if replay_draws not in REPLAY_DRAWS:
+            raise ValueError(f"replay_draws must be one of {REPLAY_DRAWS}, got {replay_draws!r}")
         self.spec = spec = ALGORITHMS[algo]
         self.algo = algo
         if spec.buffer and buffer is None:
@@ -118,6 +130,9 @@ class UEDLoop:
         self.generator, self.editor, self.buffer, self.regret = generator, editor, buffer, regret
         self.rollout_length, self.num_parents = rollout_length, num_parents
         self.return_key, self.solved_threshold, self.buffer_metrics = return_key, float(solved_threshold), buffer_metrics
+        self.replay_draws = replay_draws
+        # a start direction drawn at load (spec §4.5) belongs to the level that was played
+        self._reads_levels = bool(getattr(env, "randomize_start_dir", False))
         self.num_envs = env.batch_size.numel()
         if spec.editor and self.num_envs % num_parents:
             raise ValueError(f"num_envs ({self.num_envs}) must be a multiple of num_parents ({num_parents})")
@@ -133,17 +148,22 @@ class UEDLoop:
             self._seconds[phase] += time.perf_counter() - tic
 
     # ------------------------------------------------------------------ pieces
-    def rollout(self, levels, level_ids: torch.Tensor) -> TensorDictBase:
-        """``[num_envs, T]`` batch of the actor on ``levels`` (done slots replay their level)."""
+    def rollout(self, levels, level_ids: torch.Tensor, source: LevelSource | None = None) -> TensorDictBase:
+        """``[num_envs, T]`` batch of the actor on ``levels``: done slots replay their level,
+        or load one from ``source`` when given."""
         with self._timed("rollout"):
             td = self.env.reset(levels=levels, level_ids=level_ids)
-            with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):  # TorchRL's default: the mode
+            with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM), use_level_source(self.env, source):
                 batch = self.env.rollout(self.rollout_length, self.actor, tensordict=td,
                                          break_when_any_done=False, auto_reset=False)
             if batch.batch_dims > 2:  # [W, E, T] from a ParallelEnv
                 batch = batch.reshape(self.num_envs, self.rollout_length)
         self.counters.env_steps += batch.numel()
         return batch
+
+    def _played(self, levels):
+        """``levels`` as the env loaded them (with the start direction it drew, if it draws one)."""
+        return self.env.levels.reshape(-1) if self._reads_levels else levels
 
     def _fresh_ids(self) -> torch.Tensor:
         return _FRESH_ID_BASE + torch.arange(self.num_envs)
@@ -182,20 +202,34 @@ class UEDLoop:
 
     def _new_levels_cycle(self) -> dict[str, float]:
         levels = self.generator.sample(self.num_envs)
+        observed = self.buffer.observe(self.num_envs)  # staleness clock of unseen levels (spec §1.5)
         batch = self.rollout(levels, self._fresh_ids())
+        levels = self._played(levels)
         with self._timed("advantages"):
             self.ppo.advantages(batch)  # no gradient step on new levels (PLR⊥)
         with self._timed("score"):
             scores = self.regret(batch, rollout_kind="new")
         rows = self._scored_rows(scores)
-        slots = self.buffer.insert_batch(levels[rows], scores["score"], self._extras(scores), kind="new")
+        before = self.buffer.counters["inserted"]
+        slots = self.buffer.insert_batch(levels[rows], scores["score"], self._extras(scores), kind="new",
+                                         observed=observed[rows])
         self.counters.new_cycles += 1
-        return {"teacher/new_levels": float(rows.numel()), "teacher/inserted": float((slots >= 0).sum())}
+        return {"teacher/new_levels": float(rows.numel()), "teacher/inserted": float((slots >= 0).sum()),
+                "level_buffer/newcomers_admitted": float(self.buffer.counters["inserted"] - before)}
 
     def _replay_cycle(self) -> dict[str, float]:
         buf = self.buffer
-        idx, levels = buf.sample_replay_levels(self.num_envs)
-        batch = self.rollout(levels, buf.level_ids(idx))
+        if self.replay_draws == "episode":
+            source = BufferLevelSource(buf)
+            idx, levels, ids = source.start(self.num_envs)  # idx: each slot's first level
+            batch = self.rollout(levels, ids, source)
+            draws = source.num_draws
+        else:
+            idx, levels = buf.sample_replay_levels(self.num_envs)
+            batch = self.rollout(levels, buf.level_ids(idx))
+            draws = self.num_envs
+        replayed = {"level_buffer/draws": float(draws),
+                    "level_buffer/distinct_replayed": float(batch["level_id"].unique().numel())}
         with self._timed("advantages"):
             self.ppo.advantages(batch)
         with self._timed("score"):
@@ -210,6 +244,7 @@ class UEDLoop:
         buf.update_batch(slots[keep], scores["score"][keep],
                          {k: v[keep] for k, v in self._extras(scores).items()})
         metrics.update({f"colearnability/{k}": v for k, v in buf.end_replay_cycle().items()})
+        metrics.update(replayed)
         self.counters.replay_cycles += 1
         if self.spec.editor:
             metrics.update(self._edit(idx, batch, slots[keep], scores["score"][keep]))
@@ -227,15 +262,19 @@ class UEDLoop:
             return {}
         k = parents.numel()
         reps = -(-self.num_envs // k)  # env slots per parent
+        before = buf.counters["inserted"] + buf.counters["replaced"]
         if buf.config.children == "replace":
             # one child per parent, each evaluated on `reps` env slots, then put in its parent's slot
             children = self.editor.mutate(buf.levels(parents))
             env_child = torch.arange(self.num_envs) // reps
             cbatch = self.rollout(children[env_child], _FRESH_ID_BASE + env_child)
+            observed = None
         else:
             # every env slot gets its own child of a parent copy; children compete like new levels
             children = self.editor.mutate(buf.levels(parents.repeat_interleave(reps)[: self.num_envs]))
+            observed = buf.observe(self.num_envs)
             cbatch = self.rollout(children, self._fresh_ids())
+            children = self._played(children)
         with self._timed("advantages"):
             self.ppo.advantages(cbatch)
         with self._timed("score"):
@@ -244,9 +283,11 @@ class UEDLoop:
         if buf.config.children == "replace":
             placed = buf.replace_batch(parents[which], children[which], cscores["score"], self._extras(cscores))
         else:
-            placed = buf.insert_batch(children[which], cscores["score"], self._extras(cscores), kind="edit")
+            placed = buf.insert_batch(children[which], cscores["score"], self._extras(cscores), kind="edit",
+                                      observed=observed[which])
         self.counters.edit_cycles += 1
-        return {"teacher/children": float(which.numel()), "teacher/children_placed": float((placed >= 0).sum())}
+        return {"teacher/children": float(which.numel()), "teacher/children_placed": float((placed >= 0).sum()),
+                "level_buffer/children_admitted": float(buf.counters["inserted"] + buf.counters["replaced"] - before)}
 
     def _episode_metrics(self, batch: TensorDictBase) -> dict[str, float]:
         """Returns (of ``return_key``), lengths and solved rate of the training batch's complete episodes."""

@@ -46,7 +46,14 @@ from traced_rl.envs.bipedal.suite import SOLVED_THRESHOLD
 from traced_rl.envs.transforms import ReturnScaling
 from traced_rl.scoring import VectorTransitionModel
 from traced_rl.train import common
-from traced_rl.train.common import UEDRun, algorithm_spec, make_level_buffer, make_ppo, make_regret
+from traced_rl.train.common import (
+    UEDRun,
+    algorithm_spec,
+    make_level_buffer,
+    make_ppo,
+    make_regret,
+    replay_draws,
+)
 
 __all__ = ["BipedalRun", "PRESET_DEFAULTS", "GENERATORS", "resolve_preset", "build_bipedal_agent", "build_bipedal_run",
            "band_proportions", "eval_suite"]
@@ -166,7 +173,8 @@ def build_bipedal_run(cfg: dict) -> BipedalRun:
     loop = UEDLoop(env, agent.actor, ppo, algo=algo, generator=generator, editor=editor, buffer=buffer,
                    regret=regret, rollout_length=c["rollout_length"], num_parents=lb["num_parents"],
                    return_key=("next", scaling.raw_key) if scaling is not None else ("next", "reward"),
-                   solved_threshold=SOLVED_THRESHOLD, buffer_metrics=band_proportions)
+                   solved_threshold=SOLVED_THRESHOLD, buffer_metrics=band_proportions,
+                   replay_draws=replay_draws(buffer))
     return BipedalRun(dict(cfg), env, agent, ppo, generator, editor, buffer, regret, loop, scaling)
 
 

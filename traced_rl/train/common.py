@@ -21,7 +21,8 @@ from traced_rl.curriculum import CurriculumConfig, LevelBuffer
 from traced_rl.curriculum.loop import ALGORITHMS, AlgorithmSpec, UEDLoop
 from traced_rl.scoring import RegretScore, TransitionPredictionLoss, make_score
 
-__all__ = ["UEDRun", "resolve_preset", "algorithm_spec", "make_ppo", "make_level_buffer", "make_regret"]
+__all__ = ["UEDRun", "resolve_preset", "algorithm_spec", "make_ppo", "make_level_buffer", "make_regret",
+           "replay_draws"]
 
 
 @dataclass
@@ -109,7 +110,12 @@ def make_level_buffer(cfg: dict, spec: AlgorithmSpec, seed: int) -> LevelBuffer 
     return LevelBuffer(CurriculumConfig(
         capacity=lb["capacity"], temperature=lb["temperature"], staleness_coef=lb["staleness_coef"],
         beta=cfg["scores"]["beta"] if spec.beta else 0.0, replay_prob=lb["replay_prob"], min_fill=lb["min_fill"],
-        preset=cfg["preset"]), seed=seed)
+        preset=cfg["preset"], replay_draws=lb.get("replay_draws")), seed=seed)
+
+
+def replay_draws(buffer: LevelBuffer | None) -> str:
+    """The loop's ``replay_draws`` (``level_buffer.replay_draws``; ``rollout`` without a buffer)."""
+    return "rollout" if buffer is None else buffer.config.replay_draws
 
 
 def make_regret(cfg: dict, spec: AlgorithmSpec, make_model: Callable[[], nn.Module], *,

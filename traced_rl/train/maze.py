@@ -27,7 +27,14 @@ from traced_rl.train.checkpoint import (
     run_state,
     save_checkpoint,
 )
-from traced_rl.train.common import UEDRun, algorithm_spec, make_level_buffer, make_ppo, make_regret
+from traced_rl.train.common import (
+    UEDRun,
+    algorithm_spec,
+    make_level_buffer,
+    make_ppo,
+    make_regret,
+    replay_draws,
+)
 
 __all__ = ["MazeRun", "PRESET_DEFAULTS", "resolve_preset", "build_maze_agent", "build_maze_run", "run_state", "load_run_state",
            "save_checkpoint", "load_checkpoint", "RESUME_IGNORED_KEYS"]
@@ -50,8 +57,10 @@ class MazeRun(UEDRun):
 
 #: what ``preset`` decides outside the level buffer (a ``null`` in the config takes these)
 PRESET_DEFAULTS = {
-    "paper": {("agent", "heads"): [32, 32], ("loss", "bootstrap"): True, ("scores", "reduction"): "mean"},
-    "reference": {("agent", "heads"): [32], ("loss", "bootstrap"): False, ("scores", "reduction"): "episode_sum"},
+    "paper": {("agent", "heads"): [32, 32], ("loss", "bootstrap"): True, ("scores", "reduction"): "mean",
+              ("env", "randomize_start_dir"): False},
+    "reference": {("agent", "heads"): [32], ("loss", "bootstrap"): False, ("scores", "reduction"): "episode_sum",
+                  ("env", "randomize_start_dir"): True},
 }
 
 
@@ -71,8 +80,9 @@ def build_maze_agent(cfg: dict) -> MazeAgent:
 def build_maze_run(cfg: dict) -> MazeRun:
     """Everything a maze run needs, from the recipe config (``dict`` or ``DictConfig``).
 
-    ``null`` values of ``agent.heads``, ``loss.bootstrap`` and ``scores.reduction`` follow
-    ``preset`` (:data:`PRESET_DEFAULTS`).
+    ``null`` values of ``agent.heads``, ``loss.bootstrap``, ``scores.reduction`` and
+    ``env.randomize_start_dir`` follow ``preset`` (:data:`PRESET_DEFAULTS`), and so do the
+    level buffer's switches (``level_buffer.replay_draws`` among them).
     """
     cfg = resolve_preset(cfg)
     algo = cfg["algo"]
@@ -82,7 +92,7 @@ def build_maze_run(cfg: dict) -> MazeRun:
     torch.manual_seed(seed)
     agent = build_maze_agent(cfg)
     env = TransformedEnv(MazeEnv(c["num_envs"], e["size"], view_size=e["view_size"], max_steps=e["max_steps"],
-                                 device=device, seed=seed),
+                                 randomize_start_dir=bool(e["randomize_start_dir"]), device=device, seed=seed),
                          Compose(InitTracker(), agent.primer()))
     ppo = make_ppo(agent.actor, agent.critic, cfg["loss"], cfg["optim"], trunk=agent.trunk,
                    heads=(agent.actor_head, agent.critic_head))
@@ -94,5 +104,6 @@ def build_maze_run(cfg: dict) -> MazeRun:
     buffer = make_level_buffer(cfg, spec, seed + 3)
     regret = make_regret(cfg, spec, lambda: ImageTransitionModel(view_size=e["view_size"]).to(device), obs_key="image")
     loop = UEDLoop(env, agent.actor_step, ppo, algo=algo, generator=generator, editor=editor, buffer=buffer,
-                   regret=regret, rollout_length=c["rollout_length"], num_parents=lb["num_parents"])
+                   regret=regret, rollout_length=c["rollout_length"], num_parents=lb["num_parents"],
+                   replay_draws=replay_draws(buffer))
     return MazeRun(dict(cfg), env, agent, ppo, generator, editor, buffer, regret, loop)

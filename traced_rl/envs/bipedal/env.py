@@ -34,6 +34,7 @@ from torchrl.envs import EnvBase
 from traced_rl.envs.bipedal.generators import EasyGenerator, draw_seeds
 from traced_rl.envs.bipedal.level import FULL_HIGH, FULL_LOW, NUM_PARAMS, BipedalLevel, check_params
 from traced_rl.envs.bipedal.walker import MAX_EPISODE_STEPS, ParamBipedalWalker
+from traced_rl.envs.level_source import LevelSource, draw_levels
 
 __all__ = ["BipedalLevelEnv", "check_reset_levels", "OBS_DIM", "ACTION_DIM"]
 
@@ -103,8 +104,13 @@ class BipedalLevelEnv(EnvBase):
             disjoint ranges.
         device: where output tensors live (the simulation is on the CPU).
 
-    Until levels are loaded the slots play EASY levels drawn from ``seed``.
+    Until levels are loaded the slots play EASY levels drawn from ``seed``. Auto-resets
+    restart a slot's level, or load one drawn from a level source
+    (:func:`~traced_rl.envs.level_source.use_level_source`).
     """
+
+    #: where auto-resets take the next level from (``None``: the slot's own level)
+    level_source: LevelSource | None = None
 
     def __init__(self, num_envs: int = 1, *, max_steps: int = MAX_EPISODE_STEPS, resample_seeds: bool = False,
                  seed: int | None = None, first_level_id: int = 0, device: torch.device | str = "cpu"):
@@ -242,6 +248,12 @@ class BipedalLevelEnv(EnvBase):
             self._default_levels = False
         elif level_ids is not None:
             raise ValueError("level_ids given without levels")
+        elif mask is not None and self.level_source is not None and slots.numel():
+            # an auto-reset under a level source: the ended slots load freshly drawn levels
+            levels, level_ids = draw_levels(self.level_source, slots.numel(),
+                                            lambda lv, ids: check_reset_levels(lv, slots, ids))
+            self._load(slots, levels, level_ids)
+            self._default_levels = False
         self._start_episodes(slots)
         zeros = np.zeros((self.num_envs, 1), dtype=bool)
         return self._output(False, zeros, zeros.copy())

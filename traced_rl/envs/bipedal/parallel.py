@@ -8,7 +8,9 @@ being reset in flat (row-major) order, a ``[W, E]`` batch is fine too. The level
 validated here, before any worker changes, then travel to their workers as reset keyword
 arguments (``ParallelEnv``'s ``list_of_kwargs``: one dict per worker, pickled through the
 worker's pipe). Level ids missing from a call are assigned here, so ids are unique across
-workers. AutoReplay runs inside each worker: a done slot restarts its own level.
+workers. AutoReplay runs inside each worker: a done slot restarts its own level. Under a
+level source (:func:`~traced_rl.envs.level_source.use_level_source`) the auto-resets run in
+this process instead: the ended slots' levels are drawn here and sent to their workers.
 As with any ``ParallelEnv``, a partial reset reports the last *step's* output for the
 workers it does not reset (what ``maybe_reset`` merges is only the reset slots).
 
@@ -32,11 +34,12 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Bounded, Composite, Unbounded
-from torchrl.envs import ParallelEnv
+from torchrl.envs import EnvBase, ParallelEnv
 
 from traced_rl.envs.bipedal.env import BipedalLevelEnv, check_reset_levels
 from traced_rl.envs.bipedal.level import FULL_HIGH, FULL_LOW, NUM_PARAMS, BipedalLevel
 from traced_rl.envs.bipedal.walker import MAX_EPISODE_STEPS
+from traced_rl.envs.level_source import LevelSource, draw_levels
 
 __all__ = ["ParallelBipedalEnv", "make_parallel_bipedal_env"]
 
@@ -61,6 +64,9 @@ class ParallelBipedalEnv(ParallelEnv):
 
     Build it with :func:`make_parallel_bipedal_env`. Batch size ``[W, E]``.
     """
+
+    #: where auto-resets take the next level from (``None``: each worker replays its slots' levels)
+    level_source: LevelSource | None = None
 
     def __init__(self, num_workers: int, envs_per_worker: int, *, max_steps: int = MAX_EPISODE_STEPS,
                  resample_seeds: bool = False, seed: int | None = None, mp_start_method: str | None = None,
@@ -156,12 +162,17 @@ class ParallelBipedalEnv(ParallelEnv):
                level_ids: torch.Tensor | None = None, **kwargs) -> TensorDictBase:
         if kwargs:
             raise TypeError(f"ParallelBipedalEnv.reset got unexpected keyword arguments {sorted(kwargs)}")
+        w, e = self.num_workers, self.envs_per_worker
+        mask = tensordict.get("_reset", None) if tensordict is not None else None
         if levels is None:
             if level_ids is not None:
                 raise ValueError("level_ids given without levels")
-            return super()._reset(tensordict)
-        w, e = self.num_workers, self.envs_per_worker
-        mask = tensordict.get("_reset", None) if tensordict is not None else None
+            if mask is None or self.level_source is None or not bool(mask.any()):
+                return super()._reset(tensordict)
+            # an auto-reset under a level source: draw the ended slots' levels here
+            slots = mask.reshape(-1).cpu().nonzero().squeeze(-1)
+            levels, level_ids = draw_levels(self.level_source, slots.numel(),
+                                            lambda lv, ids: check_reset_levels(lv, slots, ids))
         mask = torch.ones(w, e, dtype=torch.bool) if mask is None else mask.reshape(w, e).cpu()
         slots = mask.reshape(-1).nonzero().squeeze(-1)
         if isinstance(levels, BipedalLevel) and levels.batch_dims == 2:
@@ -184,6 +195,14 @@ class ParallelBipedalEnv(ParallelEnv):
                 per_worker.append({})
             start += count
         return super()._reset(tensordict, list_of_kwargs=per_worker)
+
+
+    def step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
+        """``ParallelEnv``'s fused step-and-reset, except under a level source: then the
+        step and the auto-reset are separate calls, so the reset's levels come from here."""
+        if self.level_source is not None:
+            return EnvBase._step_and_maybe_reset(self, tensordict)
+        return super().step_and_maybe_reset(tensordict)
 
 
 def make_parallel_bipedal_env(num_workers: int = 2, envs_per_worker: int = 1, *,

@@ -24,8 +24,10 @@ Levels go in through reset keyword arguments::
     env.reset(TensorDict({"_reset": mask}, [num_envs]), levels=...)  # only the masked slots
 
 and TorchRL's auto-reset after ``done`` (which only passes ``_reset``) restarts the *same*
-level in that slot ("AutoReplay"). Until levels are loaded the env plays empty rooms
-drawn from its seed (:class:`~traced_rl.envs.maze.generators.EmptyRoomGenerator`).
+level in that slot ("AutoReplay"), or, with a level source set
+(:func:`~traced_rl.envs.level_source.use_level_source`), loads a level drawn from it. Until
+levels are loaded the env plays empty rooms drawn from its seed
+(:class:`~traced_rl.envs.maze.generators.EmptyRoomGenerator`).
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data.tensor_specs import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.common import EnvBase
 
+from traced_rl.envs.level_source import LevelSource, draw_levels
 from traced_rl.envs.maze.generators import EmptyRoomGenerator
 from traced_rl.envs.maze.level import DIR_TO_VEC, MazeLevel, view_offsets
 
@@ -70,14 +73,18 @@ class MazeEnv(EnvBase):
         view_size: side of the egocentric view (odd, >= 3). Default 5.
         max_steps: episode step limit. Default 250 (the paper's training mazes).
         occlusion: walls block sight (MiniGrid ``see_through_walls=False``). Default False.
-        randomize_start_dir: draw a uniform start direction whenever a level is loaded (the
-            reference code does this); auto-replays keep the drawn direction. Default False:
-            the level's own ``agent_dir`` is used, so a replay is an exact replay.
+        randomize_start_dir: draw a uniform start direction whenever a level is loaded
+            (explicitly or from a level source), as the reference code does (spec §4.5);
+            auto-replays keep the drawn direction, and :attr:`levels` reports it. Default
+            False: the level's own ``agent_dir`` is used, so a replay is an exact replay.
         device: where state and outputs live.
         seed: seed of the env's ``torch.Generator`` (default levels, start directions).
     """
 
     batch_locked = True
+    #: where auto-resets take the next level from (``None``: the slot's own level); set it
+    #: with :func:`~traced_rl.envs.level_source.use_level_source`
+    level_source: LevelSource | None = None
 
     def __init__(
         self,
@@ -352,6 +359,12 @@ class MazeEnv(EnvBase):
             self._default_levels = False
         elif level_ids is not None:
             raise ValueError("level_ids given without levels")
+        elif mask is not None and self.level_source is not None and slots.numel():
+            # an auto-reset under a level source: the ended slots load freshly drawn levels
+            levels, level_ids = draw_levels(self.level_source, slots.numel(),
+                                            lambda lv, ids: self._check_levels(lv, slots, ids))
+            self._load(slots, levels, level_ids)
+            self._default_levels = False
         self._start_episodes(slots)
         zeros = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)
         return self._output(None, zeros, zeros.clone())
@@ -367,7 +380,7 @@ class MazeEnv(EnvBase):
         ``tests/test_env.py`` checks the two paths give identical tensordicts.
         """
         done = tensordict.get("done", None)
-        if done is None or tensordict.get("_reset", None) is not None:
+        if done is None or tensordict.get("_reset", None) is not None or self.level_source is not None:
             return super().maybe_reset(tensordict)
         if not bool(done.any()):
             return tensordict
