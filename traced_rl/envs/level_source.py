@@ -75,4 +75,7 @@ def draw_levels(source: LevelSource, n: int, check) -> tuple[Any, torch.Tensor]:
     if level_ids.dtype != torch.int64 or level_ids.shape != (n,):
         raise ValueError(f"level source {type(source).__name__} returned level_ids of "
                          f"{level_ids.dtype} {tuple(level_ids.shape)} for {n} slots; need int64 ({n},)")
-    return check(levels, level_ids)
+    try:
+        return check(levels, level_ids)
+    except ValueError as err:
+        raise ValueError(f"level source {type(source).__name__} returned levels this env cannot load: {err}") from err
