@@ -14,12 +14,23 @@ trains the transition model. The replay batch is scored while the PPO update run
 (``RegretScore.submit``); with ``background="thread" | "process"`` the transition model's
 backward pass and optimizer step also run behind the next rollout.
 
+Then (``--only train_steps`` runs just this part) the transition model's two training
+schedules on the same sequence of batches, from the same initial model:
+``train_steps="batch"`` (score all, then one step on the batch) against ``"episode"``
+(the official code: score an episode, step on it, next episode), with episode limits of
+50 steps (~80 complete episodes in a [16, 256] batch) and 250 steps (~16): seconds per
+batch for scoring + training, the mean ATPL each schedule gives the batch's complete
+episodes, and the loss of each model on a fixed held-out batch after every batch.
+
     python benchmarks/score_overhead.py [--threads 1] [--repeats 3] [--cycles 12]
+    python benchmarks/score_overhead.py --only train_steps [--batches 20]
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
+import os
 import platform
 import statistics
 import time
@@ -29,6 +40,7 @@ from torch import nn
 
 from traced_rl.envs.maze import ClutterGenerator, MazeEditor, MazeEnv
 from traced_rl.scoring import (
+    Episodes,
     ImageTransitionModel,
     PositiveValueLoss,
     RegretScore,
@@ -135,6 +147,67 @@ def cycle(env, agent, opt, score: RegretScore, steps: int, explore: bool) -> flo
     return time.perf_counter() - start
 
 
+def mean_complete(scores: torch.Tensor, episodes: Episodes) -> float:
+    """Mean per-episode ATPL over a batch's complete episodes with >= 2 steps."""
+    use = episodes.complete & (episodes.length >= 2)
+    return float(scores[use].mean())
+
+
+def compare_train_steps(agent: StandInAgent, args) -> None:
+    """Per-batch vs per-episode training of the transition model on identical batches."""
+    print("\ntransition-model training schedules, the same batches and initial model; "
+          f"load average before: {os.getloadavg()[0]:.2f}")
+    print("| episode limit | complete episodes per batch | schedule | optimizer steps per batch "
+          "| s per batch (median) | vs per-batch |")
+    print("|---|---:|---|---:|---:|---:|")
+    curves = {}
+    for max_steps in (50, 250):
+        env = MazeEnv(args.num_envs, 15, max_steps=max_steps, seed=1)
+        gen, editor = ClutterGenerator(15, seed=1), MazeEditor(seed=1)
+
+        def fresh_batch(env=env, gen=gen, editor=editor):
+            env.reset(levels=editor.mutate(gen.sample(args.num_envs)))  # new levels every rollout, as in UED
+            return rollout(env, agent, args.steps)[0]
+
+        held_out = fresh_batch()
+        torch.manual_seed(0)
+        init = ImageTransitionModel()
+        models = {name: TransitionPredictionLoss(copy.deepcopy(init), train_steps=name) for name in ("batch", "episode")}
+        secs = {name: [] for name in models}
+        scored = {name: [] for name in models}
+        held = {name: [] for name in models}
+        counts = []
+        for b in range(args.batches):
+            batch = fresh_batch()
+            episodes = models["batch"].episodes(batch)
+            counts.append(int((episodes.complete & (episodes.length >= 2)).sum()))
+            order = list(models) if b % 2 == 0 else list(reversed(models))  # alternate who goes first
+            for name in order:
+                start = time.perf_counter()
+                scores = models[name].episode_scores(batch, episodes)
+                secs[name].append(time.perf_counter() - start)
+                scored[name].append(mean_complete(scores, episodes))
+            for name, m in models.items():
+                ep = m.episodes(held_out)
+                held[name].append(mean_complete(m.episode_scores(held_out, ep, train=False), ep))
+        base = statistics.median(secs["batch"])
+        for name in models:
+            steps = 1 if name == "batch" else statistics.mean(counts)
+            t = statistics.median(secs[name])
+            print(f"| {max_steps} | {statistics.mean(counts):.1f} | {name} | {steps:.1f} | {t:.3f} | {t / base:.2f}x |")
+        curves[max_steps] = (scored, held)
+    print(f"load average after: {os.getloadavg()[0]:.2f}")
+    for max_steps, (scored, held) in curves.items():
+        print(f"\nmean ATPL, episode limit {max_steps}: as scored (each batch's complete episodes) and on a fixed "
+              "held-out batch after training on it")
+        print("| batch | scored, per-batch | scored, per-episode | held-out, per-batch | held-out, per-episode |")
+        print("|---:|---:|---:|---:|---:|")
+        for b in range(len(scored["batch"])):
+            if b < 5 or b % 5 == 4:
+                print(f"| {b + 1} | {scored['batch'][b]:.4f} | {scored['episode'][b]:.4f} "
+                      f"| {held['batch'][b]:.4f} | {held['episode'][b]:.4f} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--threads", type=int, default=1)
@@ -142,6 +215,8 @@ def main() -> None:
     parser.add_argument("--cycles", type=int, default=12, help="timed PPO updates per variant (a multiple of 4)")
     parser.add_argument("--num-envs", type=int, default=16)
     parser.add_argument("--steps", type=int, default=256)
+    parser.add_argument("--batches", type=int, default=20, help="batches per schedule in the train_steps part")
+    parser.add_argument("--only", choices=["all", "train_steps"], default="all")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -150,6 +225,11 @@ def main() -> None:
     env.reset(levels=MazeEditor(seed=0).mutate(ClutterGenerator(15, seed=0).sample(args.num_envs)))
     agent = StandInAgent()
     opt = torch.optim.Adam(agent.parameters(), lr=1e-4, eps=1e-5)
+    if args.only == "train_steps":
+        print(f"machine: {platform.machine()}, {torch.get_num_threads()} thread(s), torch {torch.__version__}; "
+              f"batch [{args.num_envs}, {args.steps}]")
+        compare_train_steps(agent, args)
+        return
 
     def atpl(**kw) -> TransitionPredictionLoss:
         return TransitionPredictionLoss(ImageTransitionModel(), **kw)
@@ -212,6 +292,7 @@ def main() -> None:
     for name, v in per_cycle.items():
         t = statistics.mean(v)
         print(f"| {name} | {t:.3f} | {t / base:.3f} | {max(t - base, 0) / t:.1%} |")
+    compare_train_steps(agent, args)
 
 
 if __name__ == "__main__":

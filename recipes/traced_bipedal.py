@@ -7,7 +7,9 @@
 Writes under the run dir (``hydra.run.dir``, default ``runs/bipedal_<algo>_seed<seed>_<time>``):
 ``metrics/`` (CSV) or ``wandb/`` (offline), ``checkpoint.pt`` and ``hydra/`` (the config).
 Every ``eval.interval`` updates: ``eval/<terrain>/solved_rate`` (raw return > 230) and
-``eval/<terrain>/mean_return`` on the six held-out terrains, ``eval.episodes`` each.
+``eval/<terrain>/mean_return`` on the six held-out terrains, ``eval.episodes`` each, by
+``eval.protocol``: ``slots`` (one env slot per episode, all at once) or ``official`` (``eval.workers``
+slots play until ``eval.episodes`` episodes finished, as the official ``eval.py``).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from traced_rl.eval import evaluate_suite
+from traced_rl.eval import check_protocol, evaluate_suite
 from traced_rl.train.bipedal import build_bipedal_run, eval_suite
 from traced_rl.train.checkpoint import load_checkpoint, load_run_state
 from traced_rl.train.logging import make_logger
@@ -32,6 +34,10 @@ def main(cfg: DictConfig) -> None:
     run_dir = Path(cfg.resume) if cfg.resume else Path(HydraConfig.get().runtime.output_dir)
     config = OmegaConf.to_container(cfg, resolve=True)
     suite = eval_suite(config)  # checks eval.terrains before any work
+    try:
+        check_protocol(cfg.eval.protocol, cfg.eval.workers)
+    except ValueError as err:
+        raise ValueError(f"eval.{err}") from None  # eval.protocol must be ... / eval.workers ...
     run = build_bipedal_run(config)
     if cfg.resume:
         load_run_state(run, load_checkpoint(run_dir / "checkpoint.pt", config))
@@ -40,7 +46,8 @@ def main(cfg: DictConfig) -> None:
 
     def evaluate() -> dict[str, float]:  # raw returns: the eval envs have no return scaling
         return evaluate_suite(run.agent.actor, suite, cfg.eval.episodes, seed=cfg.seed,
-                              deterministic=cfg.eval.deterministic, device=cfg.device)
+                              deterministic=cfg.eval.deterministic, device=cfg.device,
+                              protocol=cfg.eval.protocol, workers=cfg.eval.workers)
 
     try:
         run_session(run, config, run_dir, logger, evaluate=evaluate)  # until `updates`, or SIGINT / SIGTERM

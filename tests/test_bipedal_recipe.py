@@ -48,7 +48,9 @@ def test_recipe_runs_logs_and_evaluates(tmp_path):
     assert state["ppo"]["num_updates"] == 2 and state["return_scaling"]["ret_count"] > 1
     assert [s for s, _ in scalars(run, "eval/Stump/solved_rate")] == [1, 2]
     assert all(v == 0.0 for _, v in scalars(run, "eval/Stump/solved_rate"))  # an untrained walker
-    assert all(-200 < v < 0 for _, v in scalars(run, "eval/Stump/mean_return"))  # raw returns
+    # raw returns: at worst -100 for the fall and 4 x 0.028 torque cost per step for 2000 steps
+    # (-324), plus the hull-angle shaping (a few points); scaled rewards would be ~100x smaller
+    assert all(-350 < v < 0 for _, v in scalars(run, "eval/Stump/mean_return"))
     bands = [scalars(run, f"level_buffer/band_{b}")[-1][1] for b in ("easy", "moderate", "challenging")]
     assert sum(bands) == pytest.approx(1.0)
     for name in ("train/episode_return", "train/solved_rate", "level_buffer/weighted_stump_height_high",

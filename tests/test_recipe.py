@@ -104,9 +104,20 @@ def test_preset_decides_heads_bootstrap_and_score_reduction(preset, heads, boots
         assert tuple(m.out_features for m in linears[:-1]) == heads
     assert run.ppo.cfg.bootstrap is bootstrap and run.regret.reduction == reduction
     assert run.buffer.config.preset == preset
+    reference = preset == "reference"
+    assert run.regret.level_score == ("last" if reference else "mean")
+    assert run.regret.transition.train_steps == ("episode" if reference else "batch")
+    assert run.loop.replay_draws == ("episode" if reference else "rollout")
+    assert run.env.base_env.randomize_start_dir is reference
+    assert run.buffer.config.insert_staleness == ("observed" if reference else "zero")
     run.close()
     # an explicit value wins over the preset
     run = build_maze_run(tiny_config("algo=accel", f"preset={preset}", "loss.bootstrap=true"))
     assert run.ppo.cfg.bootstrap is True
     with pytest.raises(ValueError, match="preset must be one of"):
         build_maze_run(tiny_config("algo=accel", "preset=official"))
+
+
+def test_the_default_preset_is_reference():
+    assert tiny_config()["preset"] == "reference"
+    assert recipe_config("traced_bipedal")["preset"] == "reference"

@@ -117,6 +117,34 @@ def test_eval_cli_reproduces_the_recipes_own_evaluation(runs):
             assert np.mean([r["solved"] for r in got]) == pytest.approx(logged)
 
 
+def test_eval_official_protocol_rows(runs, tmp_path, capsys):
+    """--protocol official: exactly --episodes rows per entry, numbered in the order they
+    finished, the same episodes as run_episodes(protocol="official") on the snapshot."""
+    from traced_rl.envs.maze import get_maze
+    from traced_rl.eval.heldout import run_episodes
+
+    run = load_run(runs["accel"])
+    rows = evaluate_runs([run], "minigrid", 3, checkpoints=[4], envs=["FourRooms"], protocol="official", workers=2,
+                         progress=False)
+    assert len(rows) == 3 and tuple(rows[0]) == COLUMNS and [r["episode"] for r in rows] == [0, 1, 2]
+    student = load_student(run, 4)
+    stats = run_episodes(student.actor, get_maze("FourRooms"), 3, protocol="official", workers=2,
+                         env_transforms=student.env_transforms)
+    assert [r["return"] for r in rows] == stats["return"].tolist()
+    assert [r["length"] for r in rows] == stats["length"].int().tolist()
+    out = tmp_path / "official.csv"
+    assert eval_main([str(runs["accel"]), "--envs", "FourRooms", "--checkpoint", "4", "--episodes", "3",
+                      "--protocol", "official", "--workers", "2", "--out", str(out)]) == 0
+    assert [float(r["return"]) for r in read_csv(out)] == pytest.approx([r["return"] for r in rows])
+    assert eval_main([str(runs["accel"]), "--protocol", "official", "--workers", "0", "--out", str(out)]) == 2
+    assert "workers (env slots of the 'official' protocol) must be an int >= 1; got 0" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        eval_main([str(runs["accel"]), "--protocol", "oficial", "--out", str(out)])
+    assert "invalid choice: 'oficial'" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="protocol must be one of 'slots', 'official'; got 'x'"):
+        evaluate_runs([run], "minigrid", 1, protocol="x", progress=False)
+
+
 def test_eval_bad_inputs_fail_before_any_episode(runs, tmp_path, capsys):
     out = tmp_path / "r.csv"
     cases = [

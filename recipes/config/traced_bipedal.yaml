@@ -2,8 +2,9 @@
 # (spec §0, bipedal column; paper appendix, hyperparameter table).
 # python recipes/traced_bipedal.py algo=accel updates=200 seed=3
 algo: traced          # dr | plr | accel | accel_atpl | traced_no_atpl | traced
-preset: paper         # paper | reference: the level buffer's switches (docs/curriculum.md) and every
-                      # null below (bootstrap, reduction) follow the paper or the official code
+preset: reference     # reference (the official code, which produced the paper's published numbers) |
+                      # paper (the paper's text, Alg. 1): the level buffer's switches (docs/curriculum.md)
+                      # and every null below follow the official code or the paper
 updates: 10000        # PPO updates (replay cycles; DR: every cycle)
 seed: 0
 device: cpu
@@ -47,12 +48,18 @@ level_buffer:
   replay_prob: 0.9
   min_fill: 0.5
   num_parents: 4      # levels edited per replay cycle: 4 parents x 1 child each with 4 envs (spec §3.1)
+  replay_draws: null  # episode (a new buffer draw at every episode end) | rollout (one level per slot
+                      # and replay rollout); null: reference episode, paper rollout
 
 scores:
   value_score: pvl    # pvl | maxmc | value_l1 | entropy
   alpha: 1.5          # ATPL weight (used by accel_atpl and traced; the official JSON has 1.0)
   beta: 0.6           # Co-Learnability weight (used by traced_no_atpl and traced; the official JSON has 1.0)
   reduction: null     # mean | episode_sum; null: paper mean, reference episode_sum (spec §1.4)
+  level_score: null   # mean | last: a level's score from several episodes in one batch; null: paper mean,
+                      # reference last (the official code re-scores after every episode, spec §1.4)
+  atpl_train_steps: null  # batch | episode: transition-model steps; null: paper batch (one per batch),
+                      # reference episode (one AdamW step per complete episode, spec §2.1)
   atpl_background: process   # false | thread | process
   atpl_bfloat16: false
 
@@ -62,6 +69,11 @@ eval:
   suite: bipedal
   terrains: null      # a list of the suite's terrain names to evaluate on; null: all six
   deterministic: false
+  protocol: slots     # slots: eval.episodes env slots, one episode each, all at once (each terrain seed
+                      # counted once); official: eval.workers slots play episodes back to back, fresh
+                      # terrain seed each, until eval.episodes finished (the official eval.py; short
+                      # episodes are over-represented)
+  workers: 2          # env slots of protocol=official (the official default 2)
 
 logger:
   backend: csv        # wandb | csv | none

@@ -57,6 +57,10 @@ scores:
   alpha: 1.0          # ATPL weight (used by accel_atpl and traced)
   beta: 1.0           # Co-Learnability weight (used by traced_no_atpl and traced)
   reduction: null     # mean | episode_sum; null: paper mean, reference episode_sum (spec §1.4)
+  level_score: null   # mean | last: a level's score from several episodes in one batch; null: paper mean,
+                      # reference last (the official code re-scores after every episode, spec §1.4)
+  atpl_train_steps: null  # batch | episode: transition-model steps; null: paper batch (one per batch),
+                      # reference episode (one AdamW step per complete episode, spec §2.1)
   atpl_background: process   # false | thread | process
   atpl_bfloat16: false
 

@@ -41,7 +41,7 @@ from traced_rl.agents.ppo import PPO
 from traced_rl.curriculum.buffer import LevelBuffer
 from traced_rl.curriculum.editing import reference_edit_statistic, select_for_editing
 from traced_rl.curriculum.replay import REPLAY_DRAWS, BufferLevelSource
-from traced_rl.envs.level_source import LevelSource, use_level_source
+from traced_rl.envs.level_source import LevelSource, level_env, use_level_source
 from traced_rl.scoring.episodes import find_episodes
 from traced_rl.scoring.regret import RegretScore
 
@@ -131,8 +131,9 @@ class UEDLoop:
         self.rollout_length, self.num_parents = rollout_length, num_parents
         self.return_key, self.solved_threshold, self.buffer_metrics = return_key, float(solved_threshold), buffer_metrics
         self.replay_draws = replay_draws
-        # a start direction drawn at load (spec §4.5) belongs to the level that was played
-        self._reads_levels = bool(getattr(env, "randomize_start_dir", False))
+        # a start direction drawn at load (spec §4.5) belongs to the level that was played;
+        # vars(), not getattr: a ParallelEnv would forward the lookup to its workers
+        self._reads_levels = bool(vars(level_env(env)).get("randomize_start_dir", False))
         self.num_envs = env.batch_size.numel()
         if spec.editor and self.num_envs % num_parents:
             raise ValueError(f"num_envs ({self.num_envs}) must be a multiple of num_parents ({num_parents})")

@@ -29,6 +29,7 @@ from contextlib import contextmanager
 from typing import Any, Protocol, runtime_checkable
 
 import torch
+from torchrl.envs import TransformedEnv
 
 __all__ = ["LevelSource", "use_level_source", "level_env"]
 
@@ -45,7 +46,8 @@ class LevelSource(Protocol):
 def level_env(env):
     """The level env under any number of TorchRL wrappers (``TransformedEnv.base_env``)."""
     base = env
-    while not hasattr(type(base), "level_source") and hasattr(base, "base_env"):
+    # isinstance, not hasattr: a ParallelEnv forwards unknown attributes to its workers
+    while not hasattr(type(base), "level_source") and isinstance(base, TransformedEnv):
         base = base.base_env
     if not hasattr(type(base), "level_source"):
         raise TypeError(f"{type(env).__name__} has no level env that takes a level source")

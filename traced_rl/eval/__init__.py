@@ -1,6 +1,9 @@
 """Evaluation: zero-shot solved rates on the held-out suites, rliable aggregates (``aggregate.py``)."""
 
 from traced_rl.eval.heldout import (
+    OFFICIAL_WORKERS,
+    PROTOCOLS,
+    check_protocol,
     evaluate_entry,
     evaluate_maze,
     evaluate_suite,
@@ -8,4 +11,5 @@ from traced_rl.eval.heldout import (
     run_episodes,
 )
 
-__all__ = ["run_episodes", "evaluate_entry", "evaluate_maze", "evaluate_suite", "first_episode_stats"]
+__all__ = ["PROTOCOLS", "OFFICIAL_WORKERS", "check_protocol", "run_episodes", "evaluate_entry", "evaluate_maze",
+           "evaluate_suite", "first_episode_stats"]

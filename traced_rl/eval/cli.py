@@ -5,8 +5,8 @@
 
 Every run dir is one seed of one algorithm (its config says which). Each requested
 checkpoint (``--checkpoint N [N ...]``, the latest snapshot when left out) of each run plays
-``--episodes`` episodes of every entry of the suite, all episodes of an entry at once (one
-env slot each), and the tidy table gets one row per episode:
+``--episodes`` episodes of every entry of the suite, and the tidy table gets one row per
+episode:
 
     algo, seed, checkpoint, env, episode, return, solved, length, normalized_return, suite, run
 
@@ -14,6 +14,12 @@ env slot each), and the tidy table gets one row per episode:
 > 230); ``normalized_return`` is the return divided by the domain's scale (BipedalWalker: 300;
 maze: 1). ``.csv`` or ``.parquet`` (needs ``pyarrow``). Deterministic given ``--seed``: each
 entry's episodes start from the same torch seed, whatever else is evaluated.
+
+``--protocol slots`` (the default) plays all episodes of an entry at once, one env slot each
+(``episode`` = the slot); ``--protocol official`` plays them as the official ``eval.py``:
+``--workers`` env slots (default 2) run episodes back to back until ``--episodes`` have
+finished, each on a fresh level / terrain seed, so short episodes are over-represented
+(``episode`` = the order they finished in). See :func:`traced_rl.eval.heldout.run_episodes`.
 
 Everything is checked before the first episode (run dirs, checkpoints, one domain, the
 suite); the output is written at the end, atomically. ``--report DIR`` goes on to write the
@@ -33,15 +39,12 @@ import torch
 from tqdm import tqdm
 
 from traced_rl.envs.suites import SUITES, load_suite
-from traced_rl.eval.heldout import run_episodes
+from traced_rl.eval.columns import COLUMNS
+from traced_rl.eval.heldout import OFFICIAL_WORKERS, PROTOCOLS, check_protocol, run_episodes
 from traced_rl.eval.runs import DOMAINS, RunDir, load_run, load_student
 from traced_rl.train.checkpoint import atomic_write
 
 __all__ = ["COLUMNS", "check_runs", "evaluate_runs", "write_rows", "main"]
-
-#: the columns of the results table, in order
-COLUMNS = ("algo", "seed", "checkpoint", "env", "episode", "return", "solved", "length", "normalized_return",
-           "suite", "run")
 
 
 def check_runs(runs: Sequence[RunDir], suite: str | None) -> str:
@@ -74,16 +77,21 @@ def check_runs(runs: Sequence[RunDir], suite: str | None) -> str:
 
 def evaluate_runs(runs: Sequence[RunDir], suite: str, episodes: int, *, checkpoints: Sequence[int] | None = None,
                   envs: Sequence[str] | None = None, seed: int = 0, deterministic: bool = False,
-                  device: str = "cpu", progress: bool = True) -> list[dict]:
+                  device: str = "cpu", progress: bool = True, protocol: str = "slots",
+                  workers: int = OFFICIAL_WORKERS) -> list[dict]:
     """The tidy rows (:data:`COLUMNS`) of every run x checkpoint x entry x episode.
 
     Args:
         checkpoints: PPO update counts every run must have a snapshot at; ``None``: each
             run's latest.
         envs: a subset of the suite's entries (default: all, in the suite's order).
+        protocol: ``"slots"`` or ``"official"``; ``workers``: the latter's env slots
+            (:func:`~traced_rl.eval.heldout.run_episodes`). ``episode`` is the slot
+            (``"slots"``) or the order the episodes finished in (``"official"``).
     """
     if episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {episodes}")
+    check_protocol(protocol, workers)
     entries = load_suite(suite)
     if envs:
         unknown = [e for e in envs if e not in entries]
@@ -100,7 +108,8 @@ def evaluate_runs(runs: Sequence[RunDir], suite: str, episodes: int, *, checkpoi
             for name, entry in entries.items():
                 bar.set_description(f"{run.algo} seed {run.seed} @ {updates}: {name}")
                 stats = run_episodes(student.actor, entry, episodes, seed=seed, deterministic=deterministic,
-                                     env_transforms=student.env_transforms, device=device)
+                                     env_transforms=student.env_transforms, device=device, protocol=protocol,
+                                     workers=workers)
                 for i, (ret, solved, length) in enumerate(zip(stats["return"].tolist(), stats["solved"].tolist(),
                                                               stats["length"].tolist(), strict=True)):
                     rows.append({"algo": run.algo, "seed": run.seed, "checkpoint": updates, "env": name,
@@ -154,6 +163,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--envs", nargs="+", default=None, help="only these entries of the suite")
     parser.add_argument("--seed", type=int, default=0, help="level and action seed (default 0)")
     parser.add_argument("--deterministic", action="store_true", help="the policy's mode instead of samples")
+    parser.add_argument("--protocol", choices=PROTOCOLS, default="slots",
+                        help="slots (default): all episodes at once, one env slot each; official: --workers slots "
+                             "play until --episodes episodes finished, as the official eval.py")
+    parser.add_argument("--workers", type=int, default=OFFICIAL_WORKERS,
+                        help=f"env slots of --protocol official (default {OFFICIAL_WORKERS})")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
     parser.add_argument("--out", type=Path, required=True, help="results table, .csv or .parquet")
@@ -163,10 +177,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     torch.set_num_threads(args.threads)
     try:
         _check_out(args.out)
+        check_protocol(args.protocol, args.workers)
         runs = [load_run(p) for p in args.runs]
         suite = check_runs(runs, args.suite)
         rows = evaluate_runs(runs, suite, args.episodes, checkpoints=args.checkpoint, envs=args.envs, seed=args.seed,
-                             deterministic=args.deterministic, device=args.device)
+                             deterministic=args.deterministic, device=args.device, protocol=args.protocol,
+                             workers=args.workers)
     except (FileNotFoundError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from traced_rl.eval.aggregate import METRICS
-from traced_rl.eval.cli import COLUMNS
+from traced_rl.eval.columns import COLUMNS
 from traced_rl.eval.figures import algo_order, algo_style
 
 __all__ = ["METRIC_NAMES", "load_results", "per_env_table", "emphasise", "md_table", "per_env_markdown",

@@ -3,9 +3,10 @@
 from traced_rl.scoring.atpl import (
     ImageTransitionModel,
     TransitionPredictionLoss,
+    TransitionTrainer,
     VectorTransitionModel,
 )
-from traced_rl.scoring.episodes import Episodes, find_episodes, per_level_mean
+from traced_rl.scoring.episodes import Episodes, find_episodes, per_level_last, per_level_mean
 from traced_rl.scoring.regret import RegretScore
 from traced_rl.scoring.value import (
     SCORES,
@@ -27,9 +28,11 @@ __all__ = [
     "PositiveValueLoss",
     "RegretScore",
     "TransitionPredictionLoss",
+    "TransitionTrainer",
     "ValueL1",
     "VectorTransitionModel",
     "find_episodes",
     "make_score",
+    "per_level_last",
     "per_level_mean",
 ]

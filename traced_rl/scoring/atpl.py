@@ -9,21 +9,28 @@ images) or squared error (state vectors). As in the official code (spec §2.1):
   transition (into the terminal state, which the reference's storage has already
   replaced by the reset observation) is excluded; an episode with ``T_ep < 2`` has ATPL 0;
 * the recurrent state starts at zero for every episode;
-* the score of a batch is the loss *before* the model trains on that batch; training is
-  AdamW (lr 1e-4, weight decay 1e-5) with grad-norm clipping 0.5.
+* an episode's score is the loss *before* the model trains on it; training is AdamW
+  (lr 1e-4, weight decay 1e-5) with grad-norm clipping 0.5.
 
-One difference, on purpose: the official code takes one optimizer step per episode; here
-one step covers all the batch's training episodes (``steps_per_batch`` to change), so the
-whole batch is a single forward and backward pass.
+Two training schedules (``train_steps``): ``"batch"`` scores the whole batch with the
+pre-batch model and then takes one step (``steps_per_batch`` to change) on all its
+training episodes, a single forward and backward pass; ``"episode"`` is the official
+code's: one step per episode, in segment order, each episode scored just before its step.
 
 Episodes of different lengths in one ``[N, T]`` batch are laid out as a padded
 ``[episodes, steps]`` tensor: the encoder and decoder see only real transitions (the
 encoder each distinct maze view once), the LSTM runs once over all episodes, and no
-Python loop over episodes is needed.
+Python loop over episodes is needed (except for the inherently sequential ``"episode"``
+training, which loops over episodes and runs the model on one episode at a time).
+
+:class:`TransitionTrainer` holds the model and optimizer and does the work;
+:class:`TransitionPredictionLoss` prepares batches and runs the trainer inline, in a
+worker thread or (a copy of it) in a child process (``worker.ProcessWorker``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
 import weakref
@@ -43,8 +50,10 @@ from traced_rl.scoring.episodes import (
     find_episodes,
     per_level_mean,
 )
+from traced_rl.scoring.worker import ProcessWorker
 
-__all__ = ["ImageTransitionModel", "VectorTransitionModel", "TransitionPredictionLoss", "Transitions"]
+__all__ = ["ImageTransitionModel", "VectorTransitionModel", "TransitionPredictionLoss", "TransitionTrainer",
+           "Transitions", "Job", "TRAIN_STEPS"]
 
 
 def _init_weights(module: nn.Module) -> None:
@@ -185,6 +194,10 @@ class VectorTransitionModel(_TransitionModel):
 class Transitions:
     """The transitions of a batch's chosen episodes, packed for one model pass.
 
+    Episodes are packed in segment order (row-major: env row by env row, chronologically
+    inside a row), and ``step`` is sorted, so each episode's transitions are one contiguous
+    run of ``step``.
+
     Attributes:
         step: ``int64[M]`` flat batch index of each transition's input step (its target is
             ``step + 1``, in the same row and episode).
@@ -195,7 +208,6 @@ class Transitions:
     """
 
     def __init__(self, episodes: Episodes, use: torch.Tensor):
-        n, t = episodes.segment.shape
         seg = episodes.segment.reshape(-1)
         keep = use & (episodes.length >= 2)  # [S]
         self.segment = keep.nonzero().squeeze(-1)
@@ -221,17 +233,205 @@ class _Inputs:
     inverse: torch.Tensor | None  # [N*T] index into ``distinct``
 
 
+@dataclass
+class Job:
+    """One batch's work for a :class:`TransitionTrainer`: score the chosen episodes and,
+    if ``train``, train on them. Built in the caller, run inline or in a worker."""
+
+    inputs: _Inputs
+    transitions: Transitions
+    num_segments: int  # S, the length of the returned per-segment scores
+    train: bool
+
+
+class _EpisodeSlices:
+    """Per-episode slices of a batch's transitions, gathered once so that each of the
+    per-episode training steps only runs the model.
+
+    Attributes:
+        bounds: ``E + 1`` offsets of each episode's transitions in ``action`` / ``target``.
+        action: ``float[M, A]``; target: ``float[M, *obs_shape]`` (the next observations).
+        enc_in: encoder inputs ``[P, *obs_shape]``, episode by episode (``enc_bounds``).
+        local: ``int64[M]`` index of each transition's input in its episode's slice of
+            ``enc_in``, or ``None`` when ``enc_in`` holds one row per transition.
+    """
+
+    def __init__(self, inputs: _Inputs, tr: Transitions):
+        self.bounds = [0, *torch.cumsum(tr.lengths, 0).tolist()]
+        self.action = inputs.action[tr.step]
+        self.target = inputs.obs[tr.step + 1]
+        if inputs.distinct is None:
+            self.enc_in, self.enc_bounds, self.local = inputs.obs[tr.step], self.bounds, None
+            return
+        # encode each distinct view once per episode: the sorted (episode, view) pairs
+        # group every episode's views together, in episode order
+        u = inputs.distinct.shape[0]
+        pair, local = torch.unique(tr.episode * u + inputs.inverse[tr.step], return_inverse=True)
+        count = torch.bincount(pair // u, minlength=tr.num_episodes)
+        end = torch.cumsum(count, 0)
+        self.enc_in = inputs.distinct[pair % u]
+        self.local = local - (end - count)[tr.episode]
+        self.enc_bounds = [0, *end.tolist()]
+
+
+TRAIN_STEPS = ("batch", "episode")
+
+
+class TransitionTrainer:
+    """The transition model, its AdamW optimizer and the score-then-train rule.
+
+    It knows nothing about tensordicts or workers: :class:`TransitionPredictionLoss`
+    prepares a :class:`Job` and runs it with :meth:`run` inline, in its worker thread, or
+    on a copy of this object in a child process (``worker.ProcessWorker``), so all three
+    give the same numbers.
+
+    Args:
+        model: the transition model; loss: ``"l1"`` or ``"mse"``.
+        train_steps: ``"batch"`` (``steps_per_batch`` steps on the whole batch, all episodes
+            scored by the pre-batch model) or ``"episode"`` (the official code: one step per
+            episode, each episode scored by the model trained on the episodes before it).
+        Other arguments: as :class:`TransitionPredictionLoss`.
+    """
+
+    def __init__(self, model: _TransitionModel, *, loss: str, lr: float, weight_decay: float,
+                 max_grad_norm: float | None, steps_per_batch: int, train_steps: str,
+                 autocast_dtype: torch.dtype | None):
+        self.model = model
+        self.optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
+        self.loss, self.max_grad_norm, self.autocast_dtype = loss, max_grad_norm, autocast_dtype
+        self.steps_per_batch, self.train_steps = steps_per_batch, train_steps
+        self.last_train_loss: float | None = None
+
+    def _autocast(self, device: torch.device) -> contextlib.AbstractContextManager:
+        if self.autocast_dtype is None:
+            return contextlib.nullcontext()
+        return torch.autocast(device.type, dtype=self.autocast_dtype)
+
+    def _errors(self, pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """Per-transition loss, the mean over elements: ``[M, *obs_shape]`` x 2 -> ``float[M]``."""
+        err = pred.float() - target
+        err = err.abs() if self.loss == "l1" else err.square()
+        return err.flatten(1).mean(-1)
+
+    # ------------------------------------------------------------------ model passes
+    def transition_losses(self, inputs: _Inputs, tr: Transitions) -> torch.Tensor:
+        """Per-transition loss of all episodes in one pass, ``float[M]``, differentiable."""
+        if tr.step.numel() == 0:
+            return inputs.obs.new_zeros(0)
+        with self._autocast(inputs.obs.device):
+            if inputs.distinct is None:
+                emb = self.model.encode(inputs.obs[tr.step])
+            else:
+                emb = self.model.encode(inputs.distinct)[inputs.inverse[tr.step]]
+            feat = torch.cat([emb, inputs.action[tr.step]], -1)  # [M, D]
+            padded = feat.new_zeros(tr.num_episodes, int(tr.lengths.max()), feat.shape[-1])
+            padded[tr.episode, tr.position] = feat
+            # padding sits after each episode's end and the LSTM is causal, so the padded run
+            # gives the packed result at every real step; its backward is ~7x faster on CPU
+            out, _ = self.model.rnn(padded)
+            pred = self.model.decode(out[tr.episode, tr.position])  # [M, *obs_shape]
+            return self._errors(pred, inputs.obs[tr.step + 1])
+
+    def _episode_loss(self, s: _EpisodeSlices, e: int) -> torch.Tensor:
+        """Mean loss of packed episode ``e`` alone (a 0-dim tensor), differentiable."""
+        a, b = s.bounds[e], s.bounds[e + 1]
+        with self._autocast(s.target.device):
+            emb = self.model.encode(s.enc_in[s.enc_bounds[e]:s.enc_bounds[e + 1]])
+            if s.local is not None:
+                emb = emb[s.local[a:b]]
+            feat = torch.cat([emb, s.action[a:b]], -1)  # [L, D]
+            out, _ = self.model.rnn(feat.unsqueeze(0))  # one sequence, zero initial state
+            return self._errors(self.model.decode(out[0]), s.target[a:b]).mean()
+
+    # ------------------------------------------------------------------ jobs
+    def run(self, job: Job, scores_ready: Future) -> None:
+        """Score the job's episodes, publish ``float[S]`` per-segment scores on
+        ``scores_ready`` (0 for segments not scored), and train if ``job.train``.
+
+        Errors before the scores exist go to ``scores_ready``; errors of the batch mode's
+        training step (after the scores are out) are raised.
+        """
+        tr = job.transitions
+        if job.train and self.train_steps == "episode" and tr.num_episodes:
+            self._run_per_episode(job, scores_ready)
+            return
+        try:
+            with torch.set_grad_enabled(job.train):
+                losses = self.transition_losses(job.inputs, tr)
+            scores = self._segment_scores(job, torch.zeros(tr.num_episodes, device=losses.device).index_add_(
+                0, tr.episode, losses.detach()) / tr.lengths.clamp_min(1).to(losses.device))
+        except BaseException as err:  # surface in the caller, not the worker
+            scores_ready.set_exception(err)
+            return
+        scores_ready.set_result(scores)
+        if job.train and losses.numel():
+            for k in range(self.steps_per_batch):
+                if k:  # later steps need a fresh forward
+                    losses = self.transition_losses(job.inputs, tr)
+                self._step(losses.mean())
+            self.last_train_loss = float(losses.detach().mean())
+
+    def _run_per_episode(self, job: Job, scores_ready: Future) -> None:
+        # inherently sequential: episode e is scored by the model after e optimizer steps
+        try:
+            slices = _EpisodeSlices(job.inputs, job.transitions)
+            losses = []
+            for e in range(job.transitions.num_episodes):
+                loss = self._episode_loss(slices, e)
+                losses.append(loss.detach())
+                self._step(loss)
+            per_episode = torch.stack(losses)
+            scores = self._segment_scores(job, per_episode)
+        except BaseException as err:
+            scores_ready.set_exception(err)
+            return
+        self.last_train_loss = float(per_episode.mean())
+        scores_ready.set_result(scores)
+
+    @staticmethod
+    def _segment_scores(job: Job, per_episode: torch.Tensor) -> torch.Tensor:
+        """Packed-episode scores ``[E]`` -> per-segment scores ``[S]`` (0 elsewhere)."""
+        scores = torch.zeros(job.num_segments, device=per_episode.device)
+        scores[job.transitions.segment.to(per_episode.device)] = per_episode
+        return scores
+
+    def _step(self, loss: torch.Tensor) -> None:
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.max_grad_norm is not None and math.isfinite(self.max_grad_norm):
+            nn.utils.clip_grad_norm_(self.model.parameters(), self.max_grad_norm)
+        self.optimizer.step()
+
+    # ------------------------------------------------------------------ state
+    def training_state(self) -> dict:
+        """A copy of ``{"model": ..., "optimizer": ...}`` state dicts."""
+        # a copy: state_dict()s reference the live tensors, which later steps change
+        return copy.deepcopy({"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict()})
+
+    def load_training_state(self, state: dict) -> None:
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+
+
 class TransitionPredictionLoss(TensorDictModuleBase):
     """ATPL as a score module, with the model's online training built in.
 
     ``atpl(batch)`` returns a ``[num_levels]`` tensordict (``level_id``, ``score``,
-    ``num_episodes``) of pre-update ATPL over complete episodes and, with ``train=True``,
-    then takes an optimizer step on the same forward pass.
+    ``num_episodes``) of ATPL over complete episodes, averaged per level, and, with
+    ``train=True``, trains the model on the batch. With ``train_steps="batch"`` every
+    episode is scored by the model as it was before the batch, then ``steps_per_batch``
+    optimizer steps on the whole batch follow (one forward pass serves the score and the
+    first step). With ``train_steps="episode"`` (the official code, spec §2.1) the
+    batch's training episodes are taken one by one in segment order (env row by env row,
+    chronologically within a row): each is scored by the current model, then one AdamW
+    step on that episode's mean loss follows, so episode ``e`` is scored after ``e`` steps.
 
     With ``background="thread"`` (or ``True``) the model runs in one worker thread, with
     ``background="process"`` in a child process: a call returns as soon as the scores are
     computed and the backward pass and optimizer step go on behind it, overlapping
-    whatever the caller does next (the next rollout, the PPO update). Work is queued in
+    whatever the caller does next (the next rollout, the PPO update). (With
+    ``train_steps="episode"`` scores and steps alternate, so the scores are ready only
+    after the training; :meth:`submit` still lets the caller overlap it.) Work is queued in
     call order, so each batch is still scored by the model trained on all earlier batches
     and results are identical to ``background=False``. :meth:`submit` returns a future
     instead of blocking at all; :meth:`wait` waits for pending training. A thread shares
@@ -248,8 +448,12 @@ class TransitionPredictionLoss(TensorDictModuleBase):
         lr / weight_decay / max_grad_norm: AdamW and clipping (spec §2.1 defaults).
         train: default for whether a call trains the model (overridable per call).
         train_on_incomplete: also train on episodes cut by the batch (default False: the
-            official code trains on complete episodes only). Scores never use them.
-        steps_per_batch: optimizer steps per training call (each on the whole batch).
+            official code trains on complete episodes only). Scores never use them; with
+            ``train_steps="episode"`` they take their place in segment order.
+        train_steps: ``"batch"`` (default) or ``"episode"`` (one step per training episode
+            with >= 2 steps, as the official code), see above.
+        steps_per_batch: optimizer steps per training call (each on the whole batch);
+            ``train_steps="batch"`` only.
         autocast_dtype: run the model under ``torch.autocast`` with this dtype (e.g.
             ``torch.bfloat16``: ~2x faster on CPUs with AMX and on GPUs); default ``None``
             keeps float32, as the official code. Losses are always float32.
@@ -259,7 +463,7 @@ class TransitionPredictionLoss(TensorDictModuleBase):
     def __init__(self, model: _TransitionModel, *, obs_key: NestedKey = "image",
                  action_key: NestedKey = "action", loss: str | None = None, lr: float = 1e-4,
                  weight_decay: float = 1e-5, max_grad_norm: float = 0.5, train: bool = True,
-                 train_on_incomplete: bool = False, steps_per_batch: int = 1,
+                 train_on_incomplete: bool = False, train_steps: str = "batch", steps_per_batch: int = 1,
                  autocast_dtype: torch.dtype | None = None, background: bool | str = False,
                  done_key: NestedKey = ("next", "done"), level_id_key: NestedKey = "level_id",
                  is_init_key: NestedKey = "is_init"):
@@ -267,38 +471,45 @@ class TransitionPredictionLoss(TensorDictModuleBase):
         loss = model.loss if loss is None else loss
         if loss not in ("l1", "mse"):
             raise ValueError(f"loss must be 'l1' or 'mse', got {loss!r}")
+        if train_steps not in TRAIN_STEPS:
+            raise ValueError(f"train_steps must be one of {TRAIN_STEPS}, got {train_steps!r}")
         if steps_per_batch < 1:
             raise ValueError(f"steps_per_batch must be >= 1, got {steps_per_batch}")
+        if train_steps == "episode" and steps_per_batch != 1:
+            raise ValueError(f"steps_per_batch applies to train_steps='batch' only (train_steps='episode' takes "
+                             f"one step per episode), got steps_per_batch={steps_per_batch}")
         if lr <= 0 or weight_decay < 0:
             raise ValueError(f"need lr > 0 and weight_decay >= 0, got lr={lr}, weight_decay={weight_decay}")
+        mode = {False: None, None: None, True: "thread", "thread": "thread", "process": "process"}.get(background, "?")
+        if mode == "?":
+            raise ValueError(f"background must be False, 'thread' or 'process', got {background!r}")
         self.model = model
+        self.trainer = TransitionTrainer(model, loss=loss, lr=lr, weight_decay=weight_decay,
+                                         max_grad_norm=max_grad_norm, steps_per_batch=steps_per_batch,
+                                         train_steps=train_steps, autocast_dtype=autocast_dtype)
+        self.optimizer = self.trainer.optimizer
         self.loss, self.train_default = loss, train
         self.train_on_incomplete, self.steps_per_batch = train_on_incomplete, steps_per_batch
-        self.max_grad_norm = max_grad_norm
-        self.autocast_dtype = autocast_dtype
+        self.train_steps, self.max_grad_norm, self.autocast_dtype = train_steps, max_grad_norm, autocast_dtype
         self.obs_key, self.action_key = obs_key, action_key
         self.done_key, self.level_id_key, self.is_init_key = done_key, level_id_key, is_init_key
         self.in_keys = [obs_key, action_key, done_key, level_id_key]
         self.out_keys = ["level_id", "score", "num_episodes"]
-        self.optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
-        #: training loss of the last finished training call (a float), for logging
-        self.last_train_loss: float | None = None
-        mode = {False: None, None: None, True: "thread", "thread": "thread", "process": "process"}.get(background, "?")
-        if mode == "?":
-            raise ValueError(f"background must be False, 'thread' or 'process', got {background!r}")
         self.background = mode
         self._worker = ThreadPoolExecutor(1, thread_name_prefix="atpl") if mode == "thread" else None
         self._pending: Future | None = None  # the last queued job (scores + training)
-        self._process = None
+        self._process: ProcessWorker | None = None
         if mode == "process":
-            from traced_rl.scoring.worker import ProcessWorker
-
-            config = dict(obs_key=obs_key, action_key=action_key, loss=loss, lr=lr, weight_decay=weight_decay,
-                          max_grad_norm=max_grad_norm, train=train, train_on_incomplete=train_on_incomplete,
-                          steps_per_batch=steps_per_batch, autocast_dtype=autocast_dtype, done_key=done_key,
-                          level_id_key=level_id_key, is_init_key=is_init_key)
-            self._process = ProcessWorker(model, config)
+            # the child gets a copy: sending the live trainer would move its tensors to shared
+            # memory, and the parent's model would then change under it while the child trains
+            self._process = ProcessWorker(copy.deepcopy(self.trainer))
             weakref.finalize(self, self._process.close)
+
+    @property
+    def last_train_loss(self) -> float | None:
+        """Training loss of the last finished training call (a float), for logging; ``None``
+        with ``background="process"`` (the child keeps it)."""
+        return self.trainer.last_train_loss
 
     # ------------------------------------------------------------------ inputs
     def episodes(self, batch: TensorDictBase) -> Episodes:
@@ -325,59 +536,9 @@ class TransitionPredictionLoss(TensorDictModuleBase):
             return _Inputs(distinct[inverse], action, distinct, inverse)
         return _Inputs(self.model.prepare_obs(obs).clone(), action, None, None)
 
-    # ------------------------------------------------------------------ model pass
     def transition_losses(self, inputs: _Inputs, tr: Transitions) -> torch.Tensor:
-        """Per-transition loss (mean over elements), ``float[M]``, differentiable."""
-        if tr.step.numel() == 0:
-            return inputs.obs.new_zeros(0)
-        if self.autocast_dtype is None:
-            return self._transition_losses(inputs, tr)
-        with torch.autocast(inputs.obs.device.type, dtype=self.autocast_dtype):
-            return self._transition_losses(inputs, tr)
-
-    def _transition_losses(self, inputs: _Inputs, tr: Transitions) -> torch.Tensor:
-        if inputs.distinct is None:
-            emb = self.model.encode(inputs.obs[tr.step])
-        else:
-            emb = self.model.encode(inputs.distinct)[inputs.inverse[tr.step]]
-        feat = torch.cat([emb, inputs.action[tr.step]], -1)  # [M, D]
-        padded = feat.new_zeros(tr.num_episodes, int(tr.lengths.max()), feat.shape[-1])
-        padded[tr.episode, tr.position] = feat
-        # padding sits after each episode's end and the LSTM is causal, so the padded run
-        # gives the packed result at every real step; its backward is ~7x faster on CPU
-        out, _ = self.model.rnn(padded)
-        pred = self.model.decode(out[tr.episode, tr.position]).float()  # [M, *obs_shape]
-        err = pred - inputs.obs[tr.step + 1]
-        err = err.abs() if self.loss == "l1" else err.square()
-        return err.flatten(1).mean(-1)
-
-    def _run(self, inputs: _Inputs, tr: Transitions, num_segments: int, train: bool,
-             scores_ready: Future) -> None:
-        """Score (pre-update), publish the scores, then train. Runs inline or in the worker."""
-        try:
-            with torch.set_grad_enabled(train):
-                losses = self.transition_losses(inputs, tr)
-            per_episode = torch.zeros(tr.num_episodes, device=losses.device).index_add_(
-                0, tr.episode, losses.detach()) / tr.lengths.clamp_min(1).to(losses.device)
-            scores = torch.zeros(num_segments, device=losses.device)
-            scores[tr.segment] = per_episode
-        except BaseException as err:  # surface in the caller, not the worker
-            scores_ready.set_exception(err)
-            return
-        scores_ready.set_result(scores)
-        if train and losses.numel():
-            for k in range(self.steps_per_batch):
-                if k:  # later steps need a fresh forward
-                    losses = self.transition_losses(inputs, tr)
-                self._step(losses.mean())
-
-    def _step(self, loss: torch.Tensor) -> None:
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        if self.max_grad_norm is not None and math.isfinite(self.max_grad_norm):
-            nn.utils.clip_grad_norm_(self.model.parameters(), self.max_grad_norm)
-        self.optimizer.step()
-        self.last_train_loss = float(loss.detach())
+        """Per-transition loss (mean over elements) of all episodes in one pass, ``float[M]``."""
+        return self.trainer.transition_losses(inputs, tr)
 
     # ------------------------------------------------------------------ public API
     def submit_episode_scores(self, batch: TensorDictBase, episodes: Episodes | None = None,
@@ -388,14 +549,15 @@ class TransitionPredictionLoss(TensorDictModuleBase):
         train = self.train_default if train is None else train
         inputs = self._inputs(batch)
         tr = Transitions(episodes, episodes.complete | (train and self.train_on_incomplete))
+        job = Job(inputs, tr, episodes.num_segments, train)
         if self._process is not None:
-            return self._process.submit(inputs, tr, episodes.num_segments, train)
+            return self._process.submit(job)
         scores_ready: Future = Future()
         if self._worker is None:
-            self._run(inputs, tr, episodes.num_segments, train, scores_ready)
+            self.trainer.run(job, scores_ready)
             return scores_ready
         self._raise_training_error()
-        self._pending = self._worker.submit(self._run, inputs, tr, episodes.num_segments, train, scores_ready)
+        self._pending = self._worker.submit(self.trainer.run, job, scores_ready)
         return scores_ready
 
     def episode_scores(self, batch: TensorDictBase, episodes: Episodes | None = None,
@@ -445,18 +607,15 @@ class TransitionPredictionLoss(TensorDictModuleBase):
         model is refreshed too."""
         if self._process is not None:
             state = self._process.get_state()
-            self.model.load_state_dict(state["model"])
-            self.optimizer.load_state_dict(state["optimizer"])
+            self.trainer.load_training_state(state)
             return state
         self.wait()
-        # a copy: state_dict()s reference the live tensors, which later steps change
-        return copy.deepcopy({"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict()})
+        return self.trainer.training_state()
 
     def load_training_state(self, state: dict) -> None:
         """Restore what :meth:`training_state` returned (model and optimizer)."""
         self.wait()
-        self.model.load_state_dict(state["model"])
-        self.optimizer.load_state_dict(state["optimizer"])
+        self.trainer.load_training_state(state)
         if self._process is not None:
             self._process.set_state(state)
 

@@ -27,7 +27,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 
-__all__ = ["Episodes", "MissingKeyError", "find_episodes", "check_finite", "per_level_mean"]
+__all__ = ["Episodes", "MissingKeyError", "find_episodes", "check_finite", "per_level_mean", "per_level_last"]
 
 
 class MissingKeyError(KeyError):
@@ -169,20 +169,47 @@ def per_level_mean(level_id: torch.Tensor, values: torch.Tensor, mask: torch.Ten
         ``values``) and ``num_episodes``, plus the ``extra`` entries; levels without a
         masked episode are absent.
     """
+    return _per_level(level_id, values, mask, extra, last=False)
+
+
+def per_level_last(level_id: torch.Tensor, values: torch.Tensor, mask: torch.Tensor,
+                   extra: dict[str, tuple[torch.Tensor, str]] | None = None) -> TensorDict:
+    """Like :func:`per_level_mean`, but a level gets the value of its **last** masked
+    episode in segment order (row-major: the highest segment id), and so do the
+    ``extra`` entries marked ``"mean"``; ``"amax"`` entries stay maxima and
+    ``num_episodes`` stays the count.
+
+    This is the official code's rule (spec §1.4 step 5): it walks the workers one by one,
+    overwriting a level's score after every episode, so the last one wins.
+    """
+    return _per_level(level_id, values, mask, extra, last=True)
+
+
+def _per_level(level_id: torch.Tensor, values: torch.Tensor, mask: torch.Tensor,
+               extra: dict[str, tuple[torch.Tensor, str]] | None, last: bool) -> TensorDict:
     ids = level_id[mask]
     vals = values[mask]
     levels, inverse = torch.unique(ids, sorted=True, return_inverse=True)
-    count = torch.zeros(levels.shape[0], dtype=torch.int64, device=vals.device).index_add_(
-        0, inverse, torch.ones_like(inverse)
-    )
-    total = torch.zeros(levels.shape[0], dtype=vals.dtype, device=vals.device).index_add_(0, inverse, vals)
-    out = {"level_id": levels, "score": total / count.clamp_min(1).to(vals.dtype), "num_episodes": count}
+    num = levels.shape[0]
+    count = torch.zeros(num, dtype=torch.int64, device=vals.device).index_add_(0, inverse, torch.ones_like(inverse))
+    if last:
+        # masking keeps segment order, so the last episode is the largest masked index
+        order = torch.arange(ids.shape[0], device=ids.device)
+        pick = torch.full((num,), -1, dtype=torch.int64, device=ids.device).scatter_reduce_(
+            0, inverse, order, "amax")
+
+    def reduce(v: torch.Tensor) -> torch.Tensor:
+        if last:
+            return v[pick]
+        total = torch.zeros(num, dtype=v.dtype, device=v.device).index_add_(0, inverse, v)
+        return total / count.clamp_min(1).to(v.dtype)
+
+    out = {"level_id": levels, "score": reduce(vals), "num_episodes": count}
     for name, (v, how) in (extra or {}).items():
         v = v[mask]
         if how == "mean":
-            acc = torch.zeros(levels.shape[0], dtype=v.dtype, device=v.device).index_add_(0, inverse, v)
-            out[name] = acc / count.clamp_min(1).to(v.dtype)
+            out[name] = reduce(v)
         else:
-            init = torch.full((levels.shape[0],), float("-inf"), dtype=v.dtype, device=v.device)
+            init = torch.full((num,), float("-inf"), dtype=v.dtype, device=v.device)
             out[name] = init.scatter_reduce_(0, inverse, v, how)
-    return TensorDict(out, batch_size=[levels.shape[0]], device=vals.device)
+    return TensorDict(out, batch_size=[num], device=vals.device)

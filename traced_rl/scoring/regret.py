@@ -8,8 +8,14 @@ episode's score is formed:
   because it stores a running sum without dividing by the step count; needed to
   reproduce its numbers.
 
-A level's score is the mean of ``s_ep`` over its complete episodes in the batch. With
-``α = 0`` the transition model is never called (no cost).
+``level_score`` picks how a level's score is formed from its complete episodes in the batch:
+
+* ``"mean"`` (default, the paper): the mean of their ``s_ep``;
+* ``"last"`` (the official code, spec §1.4 step 5): the ``s_ep`` of the last one in
+  segment order (env row by env row, chronologically within a row), because the official
+  code overwrites a level's score after every episode, worker by worker.
+
+With ``α = 0`` the transition model is never called (no cost).
 """
 
 from __future__ import annotations
@@ -22,12 +28,13 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from traced_rl.scoring.atpl import TransitionPredictionLoss
-from traced_rl.scoring.episodes import per_level_mean
+from traced_rl.scoring.episodes import per_level_last, per_level_mean
 from traced_rl.scoring.value import EpisodeScore, make_score
 
-__all__ = ["RegretScore", "REDUCTIONS", "ROLLOUT_KINDS"]
+__all__ = ["RegretScore", "REDUCTIONS", "LEVEL_SCORES", "ROLLOUT_KINDS"]
 
 REDUCTIONS = ("mean", "episode_sum")
+LEVEL_SCORES = ("mean", "last")
 ROLLOUT_KINDS = ("new", "replay", "edit")
 
 
@@ -39,20 +46,24 @@ class RegretScore(TensorDictModuleBase):
         transition: the ATPL module; required when ``alpha != 0``.
         alpha: ATPL weight α (1.0 maze, 1.5 BipedalWalker in the paper).
         reduction: ``"mean"`` or ``"episode_sum"`` (see the module docstring).
+        level_score: ``"mean"`` or ``"last"`` (see the module docstring).
         train_transition_on: rollout kinds (``"new"``, ``"replay"``, ``"edit"``) on which the
             transition model trains (if its own ``train`` flag is on); default all three,
             as the official code.
 
-    Output (``[num_levels]``): ``level_id``, ``score``, ``num_episodes``, ``value_score`` and
-    ``atpl`` (their per-level means), plus ``max_return`` for MaxMC.
+    Output (``[num_levels]``): ``level_id``, ``score``, ``num_episodes`` (the count of complete
+    episodes), ``value_score`` and ``atpl`` (reduced per level as ``score``: mean or last),
+    plus ``max_return`` for MaxMC (always the maximum).
     """
 
     def __init__(self, value_score: EpisodeScore | str = "pvl", transition: TransitionPredictionLoss | None = None,
-                 *, alpha: float = 1.0, reduction: str = "mean",
+                 *, alpha: float = 1.0, reduction: str = "mean", level_score: str = "mean",
                  train_transition_on: Iterable[str] = ROLLOUT_KINDS):
         super().__init__()
         if reduction not in REDUCTIONS:
             raise ValueError(f"reduction must be one of {REDUCTIONS}, got {reduction!r}")
+        if level_score not in LEVEL_SCORES:
+            raise ValueError(f"level_score must be one of {LEVEL_SCORES}, got {level_score!r}")
         if alpha != 0 and transition is None:
             raise ValueError("alpha != 0 needs a transition model (a TransitionPredictionLoss)")
         train_on = tuple(train_transition_on)
@@ -62,6 +73,7 @@ class RegretScore(TensorDictModuleBase):
         self.value_score = make_score(value_score) if isinstance(value_score, str) else value_score
         self.transition = transition
         self.alpha, self.reduction, self.train_transition_on = float(alpha), reduction, train_on
+        self.level_score = level_score
         self.in_keys = list(dict.fromkeys([*self.value_score.in_keys, *(transition.in_keys if transition else [])]))
         self.out_keys = ["level_id", "score", "num_episodes", "value_score", "atpl"]
 
@@ -92,7 +104,8 @@ class RegretScore(TensorDictModuleBase):
                 if self.reduction == "episode_sum":
                     score = score * episodes.length.to(score.dtype)
                 parts = {"value_score": (value, "mean"), "atpl": (atpl, "mean"), **extra}
-                out.set_result(per_level_mean(episodes.level_id, score, episodes.complete, extra=parts))
+                per_level = per_level_last if self.level_score == "last" else per_level_mean
+                out.set_result(per_level(episodes.level_id, score, episodes.complete, extra=parts))
             except BaseException as err:
                 out.set_exception(err)
 

@@ -1,4 +1,4 @@
-"""Run a transition model's scoring and training in a child process.
+"""Run a scoring engine (the transition model's trainer) in a child process.
 
 A worker *thread* already overlaps ATPL with the student's rollouts and PPO updates,
 but both threads then compete for Python's GIL (measured: the student's PPO update 18%
@@ -6,14 +6,18 @@ slower, its rollout 13% slower). A child process has its own interpreter, so on 
 2-core machine the student keeps one core to itself. Jobs run in submission order in
 the child, so results are identical to running inline.
 
+The worker knows nothing about ATPL: it runs any picklable :class:`Engine` (in this
+package, ``atpl.TransitionTrainer``, the same object that runs inline or in a thread).
+The engine is pickled into the child, whose unpickling imports the engine's module; this
+module imports nothing from ``traced_rl``, so the import graph stays acyclic.
+
 Protocol (``torch.multiprocessing`` queues; tensors travel through shared memory):
 
-* parent -> child: ``("job", id, inputs, transitions, num_segments, train)``,
-  ``("barrier", id)``, ``("get_state", id)``, ``("set_state", id, state)``,
-  ``("stop",)``;
-* child -> parent: ``(id, "ok" | "error", value)``; a job's reply is sent as soon as its
-  scores exist, before its training step; a training error is reported by the next
-  request.
+* parent -> child: ``("job", id, job)``, ``("barrier", id)``, ``("get_state", id)``,
+  ``("set_state", id, state)``, ``("stop",)``;
+* child -> parent: ``(id, "ok" | "error", value)``; a job's reply is sent as soon as the
+  engine publishes its scores (for a per-batch step, before the step); a training error
+  is reported by the next request.
 """
 
 from __future__ import annotations
@@ -22,23 +26,34 @@ import itertools
 import signal
 import threading
 from concurrent.futures import Future
-from typing import Any
+from typing import Any, Protocol
 
 import torch
 import torch.multiprocessing as mp
 
-__all__ = ["ProcessWorker"]
+__all__ = ["Engine", "ProcessWorker"]
 
 
-def _serve(model: torch.nn.Module, config: dict[str, Any], num_threads: int, jobs, results) -> None:
+class Engine(Protocol):
+    """What the child process runs (picklable; its class importable by the child)."""
+
+    def run(self, job: Any, scores_ready: Future) -> None:
+        """Do one job; put its result (or the error that prevented it) on ``scores_ready``
+        as soon as it exists; may go on working (training) afterwards and raise then."""
+
+    def training_state(self) -> dict[str, Any]:
+        """A picklable copy of the engine's state."""
+
+    def load_training_state(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`training_state` returned."""
+
+
+def _serve(engine: Engine, num_threads: int, jobs, results) -> None:
     """Child process main loop."""
-    from traced_rl.scoring.atpl import TransitionPredictionLoss
-
     # a terminal's Ctrl-C reaches the whole process group: the parent decides (the recipes
     # finish the cycle and checkpoint, which needs this process alive); it stops us with "stop"
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     torch.set_num_threads(num_threads)
-    module = TransitionPredictionLoss(model, **config, background=False)
     training_error: BaseException | None = None
     while True:
         msg = jobs.get()
@@ -47,12 +62,11 @@ def _serve(model: torch.nn.Module, config: dict[str, Any], num_threads: int, job
             break
         job_id = msg[1]
         if kind == "job":
-            _, _, inputs, tr, num_segments, train = msg
             ready: Future = Future()
             ready.add_done_callback(lambda f, i=job_id: results.put(
                 (i, "error", f.exception()) if f.exception() is not None else (i, "ok", f.result())))
             try:
-                module._run(inputs, tr, num_segments, train, ready)
+                engine.run(msg[2], ready)
             except BaseException as err:  # noqa: BLE001 - a failed step is reported, not fatal
                 training_error = err
             continue
@@ -64,9 +78,9 @@ def _serve(model: torch.nn.Module, config: dict[str, Any], num_threads: int, job
             if kind == "barrier":
                 results.put((job_id, "ok", None))
             elif kind == "get_state":
-                results.put((job_id, "ok", module.training_state()))
+                results.put((job_id, "ok", engine.training_state()))
             elif kind == "set_state":
-                module.load_training_state(msg[2])
+                engine.load_training_state(msg[2])
                 results.put((job_id, "ok", None))
             else:
                 results.put((job_id, "error", ValueError(f"unknown request {kind!r}")))
@@ -75,18 +89,19 @@ def _serve(model: torch.nn.Module, config: dict[str, Any], num_threads: int, job
 
 
 class ProcessWorker:
-    """A child process holding an inline copy of a :class:`TransitionPredictionLoss`.
+    """A child process running an :class:`Engine`'s jobs in submission order.
 
     Args:
-        model: the transition model (pickled into the child; its class must be importable).
-        config: the ``TransitionPredictionLoss`` keyword arguments (without ``background``).
+        engine: pickled into the child (a copy: the caller's object is not updated; its
+            tensors are moved to shared memory by the pickling, so pass one the caller no
+            longer uses, e.g. a ``copy.deepcopy``).
     """
 
-    def __init__(self, model: torch.nn.Module, config: dict[str, Any]):
+    def __init__(self, engine: Engine):
         ctx = mp.get_context("spawn")  # fork is unsafe once torch has started threads
         self._jobs, self._results = ctx.Queue(), ctx.Queue()
         self._proc = ctx.Process(target=_serve, daemon=True, name="atpl-worker",
-                                 args=(model, config, torch.get_num_threads(), self._jobs, self._results))
+                                 args=(engine, torch.get_num_threads(), self._jobs, self._results))
         self._proc.start()
         self._futures: dict[int, Future] = {}
         self._lock = threading.Lock()
@@ -120,16 +135,16 @@ class ProcessWorker:
         self._jobs.put((kind, job_id, *payload))
         return future
 
-    def submit(self, inputs, transitions, num_segments: int, train: bool) -> Future:
-        """Queue a job; the future resolves to the per-segment scores."""
-        return self._send("job", inputs, transitions, num_segments, train)
+    def submit(self, job: Any) -> Future:
+        """Queue a job; the future resolves to what the engine publishes (the scores)."""
+        return self._send("job", job)
 
     def barrier(self) -> None:
         """Block until all queued work has finished; re-raise a training error."""
         self._send("barrier").result()
 
     def get_state(self) -> dict[str, Any]:
-        """The child's model and optimizer state (after all queued work)."""
+        """The engine's state (after all queued work)."""
         return self._send("get_state").result()
 
     def set_state(self, state: dict[str, Any]) -> None:

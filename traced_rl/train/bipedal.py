@@ -60,8 +60,10 @@ __all__ = ["BipedalRun", "PRESET_DEFAULTS", "GENERATORS", "resolve_preset", "bui
 
 #: what ``preset`` decides outside the level buffer (a ``null`` in the config takes these)
 PRESET_DEFAULTS = {
-    "paper": {("loss", "bootstrap"): True, ("scores", "reduction"): "mean"},
-    "reference": {("loss", "bootstrap"): False, ("scores", "reduction"): "episode_sum"},
+    "paper": {("loss", "bootstrap"): True, ("scores", "reduction"): "mean", ("scores", "level_score"): "mean",
+              ("scores", "atpl_train_steps"): "batch"},
+    "reference": {("loss", "bootstrap"): False, ("scores", "reduction"): "episode_sum",
+                  ("scores", "level_score"): "last", ("scores", "atpl_train_steps"): "episode"},
 }
 #: the loop's generator names -> BipedalWalker generators (spec §6.1 modes)
 GENERATORS = {"clutter": "full", "empty": "easy"}

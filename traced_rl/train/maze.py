@@ -58,8 +58,10 @@ class MazeRun(UEDRun):
 #: what ``preset`` decides outside the level buffer (a ``null`` in the config takes these)
 PRESET_DEFAULTS = {
     "paper": {("agent", "heads"): [32, 32], ("loss", "bootstrap"): True, ("scores", "reduction"): "mean",
+              ("scores", "level_score"): "mean", ("scores", "atpl_train_steps"): "batch",
               ("env", "randomize_start_dir"): False},
     "reference": {("agent", "heads"): [32], ("loss", "bootstrap"): False, ("scores", "reduction"): "episode_sum",
+                  ("scores", "level_score"): "last", ("scores", "atpl_train_steps"): "episode",
                   ("env", "randomize_start_dir"): True},
 }
 
