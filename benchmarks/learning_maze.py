@@ -1,4 +1,4 @@
-"""Does it learn? ACCEL and TRACED on the maze for 1000 PPO updates (paper config, seed 0).
+"""Does it learn? ACCEL and TRACED on the maze for 1000 PPO updates (recipe defaults, seed 0).
 
 Runs the recipe itself (``recipes/traced_maze.py``, CSV logger) once per algorithm, then
 reads its logs and prints:
@@ -128,12 +128,12 @@ def plot(dirs: dict[str, Path], args: argparse.Namespace) -> None:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     axes[2].legend(fontsize=8)
-    fig.suptitle(f"maze, paper config, seed {args.seed}")
+    fig.suptitle(f"maze, seed {args.seed}" + (f" ({' '.join(args.overrides)})" if args.overrides else ""))
     fig.tight_layout()
-    path = ROOT / "docs" / "figures" / "learning_maze_complexity.png"
+    path = args.figure
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
-    print(f"\nfigure: {path.relative_to(ROOT)}")
+    print(f"\nfigure: {path}")
 
 
 def main() -> None:
@@ -146,6 +146,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "learning_maze")
     parser.add_argument("--parallel", action="store_true", help="run the algorithms at the same time")
     parser.add_argument("--report-only", action="store_true")
+    parser.add_argument("--figure", type=Path, default=ROOT / "docs" / "figures" / "learning_maze_complexity.png")
     parser.add_argument("overrides", nargs="*", help="more recipe overrides (key=value)")
     args = parser.parse_args()
     if not args.report_only:
