@@ -53,6 +53,8 @@ def test_recipe_runs_logs_and_evaluates(tmp_path):
     assert all(-350 < v < 0 for _, v in scalars(run, "eval/Stump/mean_return"))
     bands = [scalars(run, f"level_buffer/band_{b}")[-1][1] for b in ("easy", "moderate", "challenging")]
     assert sum(bands) == pytest.approx(1.0)
+    # the default (reference) preset: a new buffer draw at every episode end (40-step episodes, 64-step rollouts)
+    assert all(v > 2 for _, v in scalars(run, "level_buffer/draws"))
     for name in ("train/episode_return", "train/solved_rate", "level_buffer/weighted_stump_height_high",
                  "level_buffer/weighted_stair_steps", "time/env_steps_per_s", "time/eval_s"):
         assert scalars(run, name), name
@@ -115,7 +117,7 @@ def test_bad_values_name_the_key(override, message):
 
 # ----------------------------------------------------------------------------- the loop on bipedal
 def test_accel_edits_children_of_easy_levels():
-    run = build_bipedal_run(tiny_config("algo=accel"))
+    run = build_bipedal_run(tiny_config("algo=accel", "preset=paper"))
     metrics = [run.loop.cycle() for _ in range(8)]
     c = run.loop.counters
     assert c.edit_cycles == c.replay_cycles > 0 and run.ppo.num_updates == c.replay_cycles
@@ -162,9 +164,12 @@ def test_reference_preset_uses_no_bootstrap_and_episode_sums():
     assert (cfg.minibatch_over, cfg.value_loss, cfg.clip_value, cfg.normalize_advantage_over) == \
         ("steps", "smooth_l1", None, "batch")
     assert (cfg.gamma, cfg.lmbda, cfg.lr, cfg.entropy_coef) == (0.99, 0.9, 3e-4, 1e-3)
+    assert run.regret.level_score == "last" and run.regret.transition.train_steps == "episode"
+    assert run.loop.replay_draws == "episode"
     run.close()
-    paper = build_bipedal_run(tiny_config("algo=plr"))
+    paper = build_bipedal_run(tiny_config("algo=plr", "preset=paper"))
     assert paper.ppo.cfg.bootstrap is True and paper.regret.reduction == "mean"
+    assert paper.regret.level_score == "mean" and paper.loop.replay_draws == "rollout"
     assert type(paper.generator).__name__ == "FullGenerator"  # DR / PLR draw from the FULL ranges
     paper.close()
 
