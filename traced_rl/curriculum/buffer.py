@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDictBase, is_tensorclass
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from traced_rl.curriculum.colearn import make_colearnability
@@ -39,6 +39,19 @@ from traced_rl.curriculum.config import CurriculumConfig
 from traced_rl.curriculum.sampler import TaskPrioritySampler
 
 __all__ = ["LevelBuffer"]
+
+
+def _check_count(n, name: str, minimum: int) -> None:
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < minimum:
+        raise ValueError(f"{name} must be an int >= {minimum}, got {n!r}")
+
+
+def _as_int_tensor(values, name: str) -> torch.Tensor:
+    """``values`` as a flat int64 tensor; floats or bools are refused (they would truncate)."""
+    t = torch.as_tensor(values)
+    if t.dtype.is_floating_point or t.dtype.is_complex or t.dtype == torch.bool:
+        raise ValueError(f"{name} must be integers, got dtype {t.dtype}")
+    return t.to(torch.int64).reshape(-1)
 
 
 def _default_metrics(levels) -> dict[str, torch.Tensor]:
@@ -159,9 +172,8 @@ class LevelBuffer:
         Returns:
             ``(indices int64[n], levels[n])``; ``level_ids(indices)`` gives their ids.
         """
-        if n <= 0:
-            raise ValueError(f"n must be positive, got {n}")
-        indices, _ = self.sampler.sample(None, n)
+        _check_count(n, "n", minimum=1)
+        indices, _ = self.sampler.sample(None, n)  # RuntimeError on an empty buffer, before any change
         return indices, self._wrap(self._rb[indices])
 
     # ------------------------------------------------------------------ writes
@@ -171,6 +183,7 @@ class LevelBuffer:
         With ``insert_staleness="observed"`` a level inserted later starts with staleness
         ``observed so far − its stamp`` (spec §1.5: the official ``running_sample_count −
         timestamp``, 0..n−1 for a batch of ``n``), else 0. Returns ``int64[n]`` stamps."""
+        _check_count(n, "n", minimum=0)
         stamps = torch.arange(self._observed + 1, self._observed + n + 1, dtype=torch.int64)
         self._observed += n
         return stamps
@@ -215,6 +228,8 @@ class LevelBuffer:
     def _store(self, slots: list[int], levels, rows: list[int], extras: dict[str, torch.Tensor],
                metrics: dict[str, torch.Tensor], hashes: torch.Tensor) -> None:
         """Write levels ``rows`` into ``slots`` (the last write to a slot wins)."""
+        if self._level_type is None and hasattr(type(levels), "from_tensordict"):
+            self._level_type = type(levels)  # reads give back this type (checked by _check_levels)
         last = dict(zip(slots, rows, strict=True))
         if not last:
             return
@@ -262,14 +277,19 @@ class LevelBuffer:
         Returns:
             ``int64[B]`` slot of each level, −1 where rejected.
         """
+        # everything is checked before any state changes: a bad batch leaves the buffer as it was
         scores, extras, n = self._check_batch(levels, scores, extras)
+        self._check_levels(levels)
         fresh = [0.0] * n  # initial staleness of each newcomer
-        if observed is not None and self.config.insert_staleness == "observed":
-            observed = torch.as_tensor(observed, dtype=torch.int64).reshape(-1)
+        if observed is not None:
+            observed = _as_int_tensor(observed, "observed")
             if observed.numel() != n:
                 raise ValueError(f"{observed.numel()} observation stamps for {n} levels")
-            fresh = (self._observed - observed).clamp_min(0).double().tolist()
-        self._remember_type(levels)
+            if observed.numel() and (int(observed.min()) < 1 or int(observed.max()) > self._observed):
+                raise ValueError(f"observation stamps must come from observe() (1..{self._observed}), "
+                                 f"got {observed.tolist()}")
+            if self.config.insert_staleness == "observed":
+                fresh = (self._observed - observed).double().tolist()
         hashes = self._level_hash(levels)
         metrics = self.level_metrics(levels) if self.level_metrics is not None else {}
         out = [-1] * n
@@ -345,13 +365,13 @@ class LevelBuffer:
         """Children replace their parents (paper Alg. 1): level ``b`` goes into slot
         ``indices[b]`` with a fresh id. Returns the slots (``int64[B]``)."""
         scores, extras, n = self._check_batch(levels, scores, extras)
-        indices = torch.as_tensor(indices, dtype=torch.int64).reshape(-1)
+        self._check_levels(levels)
+        indices = _as_int_tensor(indices, "parent slots")
         if indices.numel() != n:
             raise ValueError(f"{indices.numel()} parent slots for {n} children")
         if indices.unique().numel() != n:
             raise ValueError(f"parent slots must be distinct, got {indices.tolist()}")
         self._check_slots(indices)
-        self._remember_type(levels)
         hashes = self._level_hash(levels)
         metrics = self.level_metrics(levels) if self.level_metrics is not None else {}
         s = self.sampler
@@ -371,7 +391,7 @@ class LevelBuffer:
         """New scores for replayed levels in slots ``indices`` (``int64[B]``, ``float[B]``).
 
         A slot listed twice keeps its last score."""
-        indices = torch.as_tensor(indices, dtype=torch.int64).reshape(-1)
+        indices = _as_int_tensor(indices, "slot indices")
         scores, extras, n = self._check_batch(None, scores, extras, n=indices.numel())
         self._check_slots(indices)
         self._update_slots(indices, scores, extras, "replay")
@@ -402,11 +422,35 @@ class LevelBuffer:
         return self.colearn.end_cycle(self.sampler, self.slots_of)
 
     # ------------------------------------------------------------------ checks
-    def _remember_type(self, levels) -> None:
-        if self._level_type is None and hasattr(type(levels), "from_tensordict"):
-            self._level_type = type(levels)
-        elif self._level_type is not None and not isinstance(levels, self._level_type):
+    def _check_levels(self, levels) -> None:
+        """Type, fields, per-level shapes and dtypes (as the buffer stores them), finiteness and
+        the level type's own ``validate()``: a ``ValueError`` naming the problem, before any write."""
+        if not (isinstance(levels, TensorDictBase) or is_tensorclass(levels)):
+            raise ValueError(f"levels must be a tensorclass or tensordict batch, got {type(levels).__name__}")
+        if self._level_type is not None and not isinstance(levels, self._level_type):
             raise ValueError(f"this buffer holds {self._level_type.__name__} levels, got {type(levels).__name__}")
+        td = levels.to_tensordict() if hasattr(levels, "to_tensordict") else levels
+        got = {k: (tuple(v.shape[1:]), v.dtype) for k, v in td.items(True, True)}
+        if len(self._rb.storage):
+            stored = self._rb.storage._storage
+            stored = stored.to_tensordict() if hasattr(stored, "to_tensordict") else stored
+            want = {k: (tuple(v.shape[1:]), v.dtype) for k, v in stored.items(True, True)}
+            if set(got) != set(want):
+                raise ValueError(f"levels have fields {sorted(map(str, got))}, the buffer stores "
+                                 f"{sorted(map(str, want))}")
+            for k, (shape, dtype) in got.items():
+                if shape != want[k][0]:
+                    raise ValueError(f"levels field {k!r} has shape {shape} per level, the buffer stores "
+                                     f"{want[k][0]} (another grid or level size?)")
+                if dtype != want[k][1]:
+                    raise ValueError(f"levels field {k!r} has dtype {dtype}, the buffer stores {want[k][1]}")
+        for k, v in td.items(True, True):
+            if v.is_floating_point() and not bool(torch.isfinite(v).all()):
+                bad = (~torch.isfinite(v.reshape(v.shape[0], -1))).any(1).nonzero().squeeze(-1).tolist()
+                raise ValueError(f"levels field {k!r} has NaN or inf values (batch indices {bad})")
+        validate = getattr(levels, "validate", None)
+        if callable(validate):
+            validate()  # e.g. MazeLevel: positions inside the grid, not on walls, agent != goal
 
     def _check_batch(self, levels, scores, extras, n: int | None = None):
         if levels is not None:
@@ -422,6 +466,8 @@ class LevelBuffer:
         for k, v in extras.items():
             if v.numel() != n:
                 raise ValueError(f"extra {k!r} has {v.numel()} values for {n} levels")
+            if v.is_floating_point() and not bool(torch.isfinite(v).all()):
+                raise ValueError(f"extra {k!r} must be finite, got {v.tolist()}")
         return scores, extras, n
 
     def _check_slots(self, indices: torch.Tensor) -> None:
@@ -485,7 +531,24 @@ class LevelBuffer:
                 "sampler": self.sampler.state_dict()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict`; a state from another config or a broken one raises
+        ``ValueError`` and leaves the buffer as it was."""
+        missing = sorted({"config", "storage", "sampler", "colearn", "ids", "hash", "next_id", "rng", "counters"}
+                         - set(state if isinstance(state, dict) else ()))
+        if missing:
+            raise ValueError(f"not a level buffer state: missing {missing}")
         self._check_config(state["config"], "level buffer state")
+        backup = self.state_dict()
+        try:
+            self._rb.storage.load_state_dict(state["storage"])
+            self.sampler.load_state_dict(state["sampler"])
+            self._load_extra(state)
+        except Exception as err:
+            self._restore(backup)
+            raise ValueError(f"level buffer state could not be loaded ({type(err).__name__}: {err}); "
+                             "the buffer is unchanged") from err
+
+    def _restore(self, state: dict[str, Any]) -> None:
         self._rb.storage.load_state_dict(state["storage"])
         self.sampler.load_state_dict(state["sampler"])
         self._load_extra(state)
