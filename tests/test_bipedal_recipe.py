@@ -78,9 +78,11 @@ def test_six_updates_equal_three_plus_resume_plus_three(tmp_path):
     assert all(torch.equal(model_a[k], model_b[k]) for k in model_a)
 
 
-def test_ctrl_c_finishes_the_cycle_and_checkpoints(tmp_path):
-    # a terminal's Ctrl-C reaches the whole process group: env workers and the ATPL process too
-    run, err = tmp_path / "sigint", tmp_path / "stderr.txt"
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["sigint", "sigterm"])
+def test_a_signal_to_the_group_finishes_the_cycle_and_checkpoints(sig, tmp_path):
+    # a terminal's Ctrl-C or a scheduler's SIGTERM reaches the whole process group: env
+    # workers and the ATPL process too; they leave the decision to the main process
+    run, err = tmp_path / "signalled", tmp_path / "stderr.txt"
     with open(err, "w") as log:
         proc = subprocess.Popen([sys.executable, str(RECIPES / "traced_bipedal.py"), *TINY, "updates=100000",
                                  "env.workers=2", "scores.atpl_background=process", f"hydra.run.dir={run}"],
@@ -91,7 +93,7 @@ def test_ctrl_c_finishes_the_cycle_and_checkpoints(tmp_path):
             assert proc.poll() is None, err.read_text()[-3000:]
             assert time.monotonic() < deadline, "the recipe did not start"
             time.sleep(0.5)
-        os.killpg(proc.pid, signal.SIGINT)
+        os.killpg(proc.pid, sig)
         assert proc.wait(timeout=120) == 0, err.read_text()[-3000:]
     finally:
         if proc.poll() is None:

@@ -23,13 +23,16 @@ Protocol (``torch.multiprocessing`` queues; tensors travel through shared memory
 from __future__ import annotations
 
 import itertools
-import signal
+import os
 import threading
 from concurrent.futures import Future
+from multiprocessing import resource_sharer
 from typing import Any, Protocol
 
 import torch
 import torch.multiprocessing as mp
+
+from traced_rl.children import child_process_setup
 
 __all__ = ["Engine", "ProcessWorker"]
 
@@ -48,11 +51,12 @@ class Engine(Protocol):
         """Restore what :meth:`training_state` returned."""
 
 
-def _serve(engine: Engine, num_threads: int, jobs, results) -> None:
+def _serve(engine: Engine, num_threads: int, jobs, results, parent_pid: int) -> None:
     """Child process main loop."""
-    # a terminal's Ctrl-C reaches the whole process group: the parent decides (the recipes
-    # finish the cycle and checkpoint, which needs this process alive); it stops us with "stop"
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # a scheduler's SIGTERM or a terminal's Ctrl-C reaches the whole process group: the
+    # parent decides (the recipes finish the cycle and checkpoint, which needs this process
+    # alive) and stops us with "stop"; if the parent dies, so do we
+    child_process_setup(parent_pid)
     torch.set_num_threads(num_threads)
     training_error: BaseException | None = None
     while True:
@@ -101,7 +105,7 @@ class ProcessWorker:
         ctx = mp.get_context("spawn")  # fork is unsafe once torch has started threads
         self._jobs, self._results = ctx.Queue(), ctx.Queue()
         self._proc = ctx.Process(target=_serve, daemon=True, name="atpl-worker",
-                                 args=(engine, torch.get_num_threads(), self._jobs, self._results))
+                                 args=(engine, torch.get_num_threads(), self._jobs, self._results, os.getpid()))
         self._proc.start()
         self._futures: dict[int, Future] = {}
         self._lock = threading.Lock()
@@ -151,9 +155,21 @@ class ProcessWorker:
         self._send("set_state", state).result()
 
     def close(self) -> None:
+        """Stop the child, then every thread this worker started in this process (idempotent).
+
+        Nothing may be left running into interpreter shutdown: multiprocessing's fd-sharing
+        thread (started when tensors went to the child) blocked in ``accept()`` there made
+        the process abort now and then ("terminate called without an active exception")."""
         if self._proc.is_alive():
             self._jobs.put(("stop",))
             self._proc.join(timeout=10)
         if self._proc.is_alive():
             self._proc.kill()
-        self._results.put(None)
+            self._proc.join(timeout=5)
+        if self._listener.is_alive():
+            self._results.put(None)
+            self._listener.join(timeout=5)
+        for queue in (self._jobs, self._results):
+            queue.close()
+            queue.join_thread()
+        resource_sharer.stop(timeout=5)

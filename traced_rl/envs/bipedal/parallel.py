@@ -27,7 +27,6 @@ the gain needs idle cores.
 from __future__ import annotations
 
 import os
-import signal
 import time
 from dataclasses import dataclass
 
@@ -36,6 +35,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase, ParallelEnv
 
+from traced_rl.children import child_process_setup
 from traced_rl.envs.bipedal.env import BipedalLevelEnv, check_reset_levels
 from traced_rl.envs.bipedal.level import FULL_HIGH, FULL_LOW, NUM_PARAMS, BipedalLevel
 from traced_rl.envs.bipedal.walker import MAX_EPISODE_STEPS
@@ -47,15 +47,17 @@ __all__ = ["ParallelBipedalEnv", "make_parallel_bipedal_env"]
 @dataclass(frozen=True)
 class _WorkerEnv:
     """Picklable worker-env constructor: in a worker process (not the one that built the
-    ``ParallelEnv``, which also calls it for the specs) SIGINT is ignored, since a terminal's
-    Ctrl-C reaches the whole process group and the main process decides what to do (the
-    recipes finish the cycle and checkpoint, which needs the workers alive)."""
+    ``ParallelEnv``, which also calls it for the specs) SIGINT and SIGTERM are ignored,
+    since a terminal's Ctrl-C and a scheduler's SIGTERM reach the whole process group and
+    the main process decides what to do (the recipes finish the cycle and checkpoint, which
+    needs the workers alive), and the worker dies with the main process
+    (:func:`traced_rl.children.child_process_setup`)."""
 
     main_pid: int
 
     def __call__(self, **kwargs) -> BipedalLevelEnv:
         if os.getpid() != self.main_pid:
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            child_process_setup(self.main_pid)
         return BipedalLevelEnv(**kwargs)
 
 

@@ -1,0 +1,111 @@
+"""What schedulers and people do to a run: SIGTERM / SIGINT to the whole process group or to
+the main process alone ends with a checkpoint at the last finished cycle and rc 0, from which
+the run resumes bit for bit; after ``kill -9`` of the main process no child is left.
+
+The maze TRACED run has the transition-model worker process (``scores.atpl_background=process``);
+BipedalWalker's env worker processes are covered by ``test_bipedal_recipe.py``.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from .recipes import RECIPES, run_recipe
+from .test_recipe import TINY
+
+PROCESS = [*TINY, "algo=traced", "scores.atpl_background=process"]
+
+
+def start(run: Path, err: Path, *overrides: str) -> subprocess.Popen:
+    with open(err, "w") as log:
+        return subprocess.Popen([sys.executable, str(RECIPES / "traced_maze.py"), *PROCESS, *overrides,
+                                 f"hydra.run.dir={run}"], stdout=subprocess.DEVNULL, stderr=log,
+                                start_new_session=True)
+
+
+def wait_for_first_cycle(proc: subprocess.Popen, err: Path, timeout: float = 120) -> None:
+    deadline = time.monotonic() + timeout
+    while "steps_per_s" not in err.read_text():  # a cycle has run: the ATPL worker is up
+        assert proc.poll() is None, err.read_text()[-3000:]
+        assert time.monotonic() < deadline, "the recipe did not start"
+        time.sleep(0.2)
+
+
+def children_of(pid: int) -> list[int]:
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(entry.name))
+    return out
+
+
+def running(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def agent(run: Path) -> dict[str, torch.Tensor]:
+    return torch.load(run / "checkpoint.pt", weights_only=False)["state"]["agent"]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+@pytest.mark.parametrize("sig,group", [(signal.SIGTERM, True), (signal.SIGTERM, False), (signal.SIGINT, True)],
+                         ids=["sigterm-group", "sigterm-main", "sigint-group"])
+def test_a_signal_checkpoints_and_the_run_resumes_bit_for_bit(sig, group, tmp_path):
+    run, err = tmp_path / "signalled", tmp_path / "stderr.txt"
+    proc = start(run, err, "updates=100000")
+    try:
+        wait_for_first_cycle(proc, err)
+        time.sleep(1.0)
+        if group:
+            os.killpg(proc.pid, sig)
+        else:
+            os.kill(proc.pid, sig)
+        assert proc.wait(timeout=120) == 0, err.read_text()[-3000:]
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    saved = torch.load(run / "checkpoint.pt", weights_only=False)["state"]
+    done = saved["ppo"]["num_updates"]
+    assert saved["loop"]["cycles"] >= 1 and done < 100000
+    target = done + 2
+    run_recipe("traced_maze", *PROCESS, f"updates={target}", f"resume={run}", f"hydra.run.dir={run}")
+    straight = tmp_path / "straight"
+    run_recipe("traced_maze", *PROCESS, f"updates={target}", f"hydra.run.dir={straight}")
+    a, b = agent(run), agent(straight)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_kill_9_of_the_main_process_leaves_no_child(tmp_path):
+    run, err = tmp_path / "killed", tmp_path / "stderr.txt"
+    proc = start(run, err, "updates=100000")
+    try:
+        wait_for_first_cycle(proc, err)
+        kids = children_of(proc.pid)
+        assert kids, "the run should have a transition-model worker"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+        deadline = time.monotonic() + 10
+        while any(map(running, kids)) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not [k for k in kids if running(k)], "children outlived the main process"
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
