@@ -22,8 +22,10 @@ Protocol (``torch.multiprocessing`` queues; tensors travel through shared memory
 
 from __future__ import annotations
 
+import ctypes
 import itertools
 import os
+import sys
 import threading
 from concurrent.futures import Future
 from multiprocessing import resource_sharer
@@ -51,6 +53,19 @@ class Engine(Protocol):
         """Restore what :meth:`training_state` returned."""
 
 
+def _trim() -> None:
+    """Give freed heap back to the OS (glibc): every job's batch has other tensor sizes, and
+    without this the worker's RSS grew by fragments (~8 MB per 10 s in batch mode)."""
+    if _LIBC is not None:
+        _LIBC.malloc_trim(0)
+
+
+try:
+    _LIBC = ctypes.CDLL("libc.so.6") if sys.platform.startswith("linux") else None
+except OSError:
+    _LIBC = None
+
+
 def _serve(engine: Engine, num_threads: int, jobs, results, parent_pid: int) -> None:
     """Child process main loop."""
     # a scheduler's SIGTERM or a terminal's Ctrl-C reaches the whole process group: the
@@ -73,6 +88,8 @@ def _serve(engine: Engine, num_threads: int, jobs, results, parent_pid: int) -> 
                 engine.run(msg[2], ready)
             except BaseException as err:  # noqa: BLE001 - a failed step is reported, not fatal
                 training_error = err
+            del msg  # the job's shared-memory tensors go now, not at the next message
+            _trim()
             continue
         if training_error is not None:
             results.put((job_id, "error", training_error))
