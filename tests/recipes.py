@@ -36,3 +36,35 @@ def assert_fails_before_any_work(name: str, *overrides: str, message: str, run_d
     assert out.returncode != 0
     assert message in out.stderr, out.stderr[-2000:]
     assert not (run_dir / "checkpoint.pt").exists()
+
+
+def start_recipe(name: str, *overrides: str, stderr: Path):
+    """``python recipes/<name>.py *overrides`` in its own process group (as a job scheduler
+    runs it), stderr to a file; returns the ``Popen``."""
+    with open(stderr, "w") as log:
+        return subprocess.Popen([sys.executable, str(RECIPES / f"{name}.py"), *overrides], stdout=subprocess.DEVNULL,
+                                stderr=log, start_new_session=True)
+
+
+def wait_for_first_cycle(proc, stderr: Path, timeout: float = 240) -> None:
+    """Until the progress bar shows a finished cycle (every child process is up by then)."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while "steps_per_s" not in stderr.read_text():
+        assert proc.poll() is None, stderr.read_text()[-3000:]
+        assert time.monotonic() < deadline, "the recipe did not start"
+        time.sleep(0.2)
+
+
+def signal_and_expect_rc_0(proc, stderr: Path, sig, *, group: bool = True) -> None:
+    """Send ``sig`` to the process group (or the main process) and expect a clean exit."""
+    import os
+    import signal
+
+    try:
+        os.killpg(proc.pid, sig) if group else os.kill(proc.pid, sig)
+        assert proc.wait(timeout=120) == 0, stderr.read_text()[-3000:]
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)

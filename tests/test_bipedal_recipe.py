@@ -3,11 +3,8 @@
 from __future__ import annotations
 
 import csv
-import os
 import signal
 import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -18,7 +15,14 @@ from traced_rl.envs.bipedal import EASY_HIGH, EASY_LOW, BipedalLevel
 from traced_rl.scoring.episodes import find_episodes
 from traced_rl.train.bipedal import band_proportions, build_bipedal_run
 
-from .recipes import RECIPES, assert_fails_before_any_work, recipe_config, run_recipe
+from .recipes import (
+    assert_fails_before_any_work,
+    recipe_config,
+    run_recipe,
+    signal_and_expect_rc_0,
+    start_recipe,
+    wait_for_first_cycle,
+)
 
 TINY = ["collector.num_envs=2", "collector.rollout_length=64", "env.max_steps=40", "level_buffer.capacity=4",
         "level_buffer.num_parents=2", "scores.atpl_background=false", "eval.interval=0", "logger.backend=none",
@@ -83,21 +87,10 @@ def test_a_signal_to_the_group_finishes_the_cycle_and_checkpoints(sig, tmp_path)
     # a terminal's Ctrl-C or a scheduler's SIGTERM reaches the whole process group: env
     # workers and the ATPL process too; they leave the decision to the main process
     run, err = tmp_path / "signalled", tmp_path / "stderr.txt"
-    with open(err, "w") as log:
-        proc = subprocess.Popen([sys.executable, str(RECIPES / "traced_bipedal.py"), *TINY, "updates=100000",
-                                 "env.workers=2", "scores.atpl_background=process", f"hydra.run.dir={run}"],
-                                stdout=subprocess.DEVNULL, stderr=log, start_new_session=True)
-    try:
-        deadline = time.monotonic() + 240
-        while "steps_per_s" not in err.read_text():  # the first cycle has run: every process is up
-            assert proc.poll() is None, err.read_text()[-3000:]
-            assert time.monotonic() < deadline, "the recipe did not start"
-            time.sleep(0.5)
-        os.killpg(proc.pid, sig)
-        assert proc.wait(timeout=120) == 0, err.read_text()[-3000:]
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
+    proc = start_recipe("traced_bipedal", *TINY, "updates=100000", "env.workers=2", "scores.atpl_background=process",
+                        f"hydra.run.dir={run}", stderr=err)
+    wait_for_first_cycle(proc, err)
+    signal_and_expect_rc_0(proc, err, sig)
     state = torch.load(run / "checkpoint.pt", weights_only=False)["state"]
     assert state["loop"]["cycles"] >= 1 and state["ppo"]["num_updates"] < 100000
 

@@ -18,25 +18,14 @@ from pathlib import Path
 import pytest
 import torch
 
-from .recipes import RECIPES, run_recipe
+from .recipes import run_recipe, signal_and_expect_rc_0, start_recipe, wait_for_first_cycle
 from .test_recipe import TINY
 
 PROCESS = [*TINY, "algo=traced", "scores.atpl_background=process"]
 
 
 def start(run: Path, err: Path, *overrides: str) -> subprocess.Popen:
-    with open(err, "w") as log:
-        return subprocess.Popen([sys.executable, str(RECIPES / "traced_maze.py"), *PROCESS, *overrides,
-                                 f"hydra.run.dir={run}"], stdout=subprocess.DEVNULL, stderr=log,
-                                start_new_session=True)
-
-
-def wait_for_first_cycle(proc: subprocess.Popen, err: Path, timeout: float = 120) -> None:
-    deadline = time.monotonic() + timeout
-    while "steps_per_s" not in err.read_text():  # a cycle has run: the ATPL worker is up
-        assert proc.poll() is None, err.read_text()[-3000:]
-        assert time.monotonic() < deadline, "the recipe did not start"
-        time.sleep(0.2)
+    return start_recipe("traced_maze", *PROCESS, *overrides, f"hydra.run.dir={run}", stderr=err)
 
 
 def children_of(pid: int) -> list[int]:
@@ -70,17 +59,9 @@ def agent(run: Path) -> dict[str, torch.Tensor]:
 def test_a_signal_checkpoints_and_the_run_resumes_bit_for_bit(sig, group, tmp_path):
     run, err = tmp_path / "signalled", tmp_path / "stderr.txt"
     proc = start(run, err, "updates=100000")
-    try:
-        wait_for_first_cycle(proc, err)
-        time.sleep(1.0)
-        if group:
-            os.killpg(proc.pid, sig)
-        else:
-            os.kill(proc.pid, sig)
-        assert proc.wait(timeout=120) == 0, err.read_text()[-3000:]
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
+    wait_for_first_cycle(proc, err)
+    time.sleep(1.0)
+    signal_and_expect_rc_0(proc, err, sig, group=group)
     saved = torch.load(run / "checkpoint.pt", weights_only=False)["state"]
     done = saved["ppo"]["num_updates"]
     assert saved["loop"]["cycles"] >= 1 and done < 100000
