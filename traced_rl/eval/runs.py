@@ -86,7 +86,16 @@ class RunDir:
 
 
 def _load(path: Path) -> dict[str, Any]:
-    return torch.load(path, map_location="cpu", weights_only=False)
+    """A snapshot or checkpoint file; a truncated or corrupt one raises ``ValueError`` naming it."""
+    try:
+        saved = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as err:  # torch raises unpickling, zip and EOF errors of many types
+        others = sorted(p.name for p in path.parent.glob("update_*.pt") if p != path)
+        hint = f"; the run's other snapshots: {', '.join(others)} (--checkpoint N)" if others else ""
+        raise ValueError(f"{path} is truncated or corrupt ({type(err).__name__}: {err}){hint}") from err
+    if not isinstance(saved, dict):
+        raise ValueError(f"{path} is not a traced-rl snapshot or checkpoint")
+    return saved
 
 
 def _domain_of(saved: dict[str, Any], path: Path) -> str:

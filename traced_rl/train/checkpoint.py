@@ -27,7 +27,7 @@ import torch
 from traced_rl.train.common import UEDRun
 
 __all__ = ["RESUME_IGNORED_KEYS", "SNAPSHOT_DIR", "atomic_write", "run_state", "load_run_state", "save_checkpoint", "load_checkpoint",
-           "snapshot_path", "save_snapshot"]
+           "snapshot_path", "save_snapshot", "previous_checkpoint"]
 
 #: config keys that may differ between a checkpoint and the run that resumes it
 RESUME_IGNORED_KEYS = ("updates", "resume", "eval", "logger", "checkpoint", "threads", "device")
@@ -71,6 +71,17 @@ def load_run_state(run: UEDRun, state: dict[str, Any]) -> None:
     run.load_extra_state(state)
 
 
+def _what_is_left(path: Path) -> str:
+    prev = previous_checkpoint(path)
+    hint = ""
+    if prev.exists():
+        hint += f"; the previous checkpoint {prev} is there: resume from it with `cp {prev} {path}`"
+    snaps = sorted((path.parent / SNAPSHOT_DIR).glob("update_*.pt"))
+    if snaps:
+        hint += f"; the snapshots in {path.parent / SNAPSHOT_DIR} ({snaps[0].name} .. {snaps[-1].name}) can be evaluated"
+    return hint
+
+
 def _comparable(cfg: dict) -> dict:
     return {k: v for k, v in cfg.items() if k not in RESUME_IGNORED_KEYS and k != "hydra"}
 
@@ -105,10 +116,24 @@ def _atomic_save(obj: Any, path: str | Path) -> Path:
     return atomic_write(path, lambda tmp: torch.save(obj, tmp))
 
 
+def previous_checkpoint(path: str | Path) -> Path:
+    """Where the checkpoint before ``path`` is kept: ``checkpoint.pt`` -> ``checkpoint.prev.pt``."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.prev{path.suffix}")
+
+
 def save_checkpoint(path: str | Path, run: UEDRun, cfg: dict) -> Path:
-    """Write ``{"config", "state", "domain", "updates"}`` to ``path`` atomically (temp file + rename)."""
-    return _atomic_save({"config": _comparable(cfg), "state": run_state(run), "domain": run.domain,
-                         "updates": run.ppo.num_updates}, path)
+    """Write ``{"config", "state", "domain", "updates"}`` to ``path`` atomically (temp file + rename);
+    the checkpoint it replaces is kept as :func:`previous_checkpoint` (``checkpoint.prev.pt``)."""
+    path = Path(path)
+    obj = {"config": _comparable(cfg), "state": run_state(run), "domain": run.domain, "updates": run.ppo.num_updates}
+
+    def write(tmp: str) -> None:
+        torch.save(obj, tmp)
+        if path.exists():  # the new one is complete: the old one becomes the previous
+            os.replace(path, previous_checkpoint(path))
+
+    return atomic_write(path, write)
 
 
 def snapshot_path(run_dir: str | Path, updates: int) -> Path:
@@ -125,8 +150,21 @@ def save_snapshot(run_dir: str | Path, run: UEDRun) -> Path:
 
 
 def load_checkpoint(path: str | Path, cfg: dict) -> dict[str, Any]:
-    """The state saved at ``path``; refuses one from an incompatible config, naming the keys."""
-    saved = torch.load(path, weights_only=False)
+    """The state saved at ``path``; refuses one from an incompatible config, naming the keys.
+
+    A missing, truncated or corrupt file raises ``FileNotFoundError`` / ``ValueError`` that
+    names what is still there: the previous checkpoint (``checkpoint.prev.pt``) and the
+    snapshots (these evaluate, but cannot resume)."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no checkpoint at {path}{_what_is_left(path)}")
+    try:
+        saved = torch.load(path, weights_only=False)
+        if not isinstance(saved, dict) or not {"config", "state"} <= saved.keys():
+            raise ValueError("not a run checkpoint (no config and state)")
+    except Exception as err:  # torch raises unpickling, zip and EOF errors of many types
+        raise ValueError(f"checkpoint {path} is truncated or corrupt ({type(err).__name__}: {err})"
+                         f"{_what_is_left(path)}") from err
     mine, theirs = _flatten(_comparable(cfg)), _flatten(saved["config"])
     mismatched = sorted(k for k in mine.keys() | theirs.keys() if mine.get(k) != theirs.get(k))
     if mismatched:
