@@ -429,12 +429,12 @@ class LevelBuffer:
             raise ValueError(f"levels must be a tensorclass or tensordict batch, got {type(levels).__name__}")
         if self._level_type is not None and not isinstance(levels, self._level_type):
             raise ValueError(f"this buffer holds {self._level_type.__name__} levels, got {type(levels).__name__}")
-        td = levels.to_tensordict() if hasattr(levels, "to_tensordict") else levels
-        got = {k: (tuple(v.shape[1:]), v.dtype) for k, v in td.items(True, True)}
+        # items() of the tensorclass / tensordict itself: no copy (this runs every cycle, and
+        # the storage holds the whole buffer)
+        fields = dict(levels.items(True, True))
+        got = {k: (tuple(v.shape[1:]), v.dtype) for k, v in fields.items()}
         if len(self._rb.storage):
-            stored = self._rb.storage._storage
-            stored = stored.to_tensordict() if hasattr(stored, "to_tensordict") else stored
-            want = {k: (tuple(v.shape[1:]), v.dtype) for k, v in stored.items(True, True)}
+            want = {k: (tuple(v.shape[1:]), v.dtype) for k, v in self._rb.storage._storage.items(True, True)}
             if set(got) != set(want):
                 raise ValueError(f"levels have fields {sorted(map(str, got))}, the buffer stores "
                                  f"{sorted(map(str, want))}")
@@ -444,7 +444,7 @@ class LevelBuffer:
                                      f"{want[k][0]} (another grid or level size?)")
                 if dtype != want[k][1]:
                     raise ValueError(f"levels field {k!r} has dtype {dtype}, the buffer stores {want[k][1]}")
-        for k, v in td.items(True, True):
+        for k, v in fields.items():
             if v.is_floating_point() and not bool(torch.isfinite(v).all()):
                 bad = (~torch.isfinite(v.reshape(v.shape[0], -1))).any(1).nonzero().squeeze(-1).tolist()
                 raise ValueError(f"levels field {k!r} has NaN or inf values (batch indices {bad})")
