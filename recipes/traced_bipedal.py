@@ -2,7 +2,8 @@
 
     python recipes/traced_bipedal.py algo=traced updates=200 seed=0
     python recipes/traced_bipedal.py algo=accel env.workers=2      # Box2D in 2 worker processes
-    python recipes/traced_bipedal.py resume=runs/bipedal_traced_seed0_20261213-120000
+    python recipes/traced_bipedal.py resume=runs/bipedal_traced_seed0_20261213-120000   # its stored config
+    python recipes/traced_bipedal.py algo=traced resume=auto time_limit_minutes=230      # a requeued job
 
 Writes under the run dir (``hydra.run.dir``, default ``runs/bipedal_<algo>_seed<seed>_<time>``):
 ``metrics/`` (CSV) or ``wandb/`` (offline), ``checkpoint.pt`` and ``hydra/`` (the config).
@@ -14,42 +15,48 @@ slots play until ``eval.episodes`` episodes finished, as the official ``eval.py`
 
 from __future__ import annotations
 
-from pathlib import Path
+import logging
 
 import hydra
 import torch
-from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
-from traced_rl.eval import check_protocol, evaluate_suite
-from traced_rl.train.bipedal import build_bipedal_run, eval_suite
-from traced_rl.train.checkpoint import load_checkpoint, load_run_state
+from traced_rl.eval import evaluate_suite
+from traced_rl.train.bipedal import BIPEDAL_SCHEMA, build_bipedal_run, eval_suite
+from traced_rl.train.checkpoint import load_run_state
+from traced_rl.train.launch import prepare_from_hydra, setup_logging
 from traced_rl.train.logging import make_logger
 from traced_rl.train.session import run_session
+
+log = logging.getLogger("traced_rl")
 
 
 @hydra.main(config_path="config", config_name="traced_bipedal", version_base=None)
 def main(cfg: DictConfig) -> None:
-    torch.set_num_threads(cfg.threads)
-    run_dir = Path(cfg.resume) if cfg.resume else Path(HydraConfig.get().runtime.output_dir)
-    config = OmegaConf.to_container(cfg, resolve=True)
-    suite = eval_suite(config)  # checks eval.terrains before any work
+    setup_logging()
+    launch = prepare_from_hydra(cfg, BIPEDAL_SCHEMA)  # on resume: the run's stored config, allowed changes only
+    log.info(launch.describe())
+    if launch.nothing_to_do:
+        log.info("the run has %d updates already (updates=%d): nothing to do; pass updates=<more> to continue",
+                 launch.updates_done, launch.config["updates"])
+        return
+    config, run_dir = launch.config, launch.run_dir
+    torch.set_num_threads(config["threads"])
+    e = config["eval"]
+    with launch.guard():  # a start that fails before writing anything leaves no run dir behind
+        suite = eval_suite(config)
+        run = build_bipedal_run(config)
     try:
-        check_protocol(cfg.eval.protocol, cfg.eval.workers)
-    except ValueError as err:
-        raise ValueError(f"eval.{err}") from None  # eval.protocol must be ... / eval.workers ...
-    run = build_bipedal_run(config)
-    if cfg.resume:
-        load_run_state(run, load_checkpoint(run_dir / "checkpoint.pt", config))
-    logger = make_logger(cfg.logger.backend, run_dir, mode=cfg.logger.mode, project=cfg.logger.project,
-                         config=config)
+        if launch.resumed:
+            load_run_state(run, launch.state)
+        logger = make_logger(config["logger"]["backend"], run_dir, mode=config["logger"]["mode"],
+                             project=config["logger"]["project"], config=config)
 
-    def evaluate() -> dict[str, float]:  # raw returns: the eval envs have no return scaling
-        return evaluate_suite(run.agent.actor, suite, cfg.eval.episodes, seed=cfg.seed,
-                              deterministic=cfg.eval.deterministic, device=cfg.device,
-                              protocol=cfg.eval.protocol, workers=cfg.eval.workers)
+        def evaluate(progress) -> dict[str, float]:  # raw returns: the eval envs have no return scaling
+            return evaluate_suite(run.agent.actor, suite, e["episodes"], seed=config["seed"],
+                                  deterministic=e["deterministic"], device=config["device"],
+                                  protocol=e["protocol"], workers=e["workers"], progress=progress)
 
-    try:
         run_session(run, config, run_dir, logger, evaluate=evaluate)  # until `updates`, or SIGINT / SIGTERM
     finally:
         run.close()

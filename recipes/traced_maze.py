@@ -2,7 +2,8 @@
 
     python recipes/traced_maze.py algo=traced updates=200 seed=0
     python recipes/traced_maze.py algo=accel preset=reference
-    python recipes/traced_maze.py resume=runs/traced_seed0_20261213-120000
+    python recipes/traced_maze.py resume=runs/traced_seed0_20261213-120000   # its stored config
+    python recipes/traced_maze.py algo=traced seed=1 resume=auto time_limit_minutes=230  # a requeued job
 
 Writes under the run dir (``hydra.run.dir``, default ``runs/<algo>_seed<seed>_<time>``):
 ``metrics/`` (CSV) or ``wandb/`` (offline), ``checkpoint.pt``, ``hydra/`` (the config) and,
@@ -11,40 +12,51 @@ with ``logger.image_interval``, ``levels/top_<update>.png`` (the highest-priorit
 
 from __future__ import annotations
 
-from pathlib import Path
+import logging
 
 import hydra
 import torch
-from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from traced_rl.eval import evaluate_suite
+from traced_rl.train.launch import prepare_from_hydra, setup_logging
 from traced_rl.train.logging import log_top_levels, make_logger
-from traced_rl.train.maze import build_maze_run, load_checkpoint, load_run_state
+from traced_rl.train.maze import MAZE_SCHEMA, build_maze_run, load_run_state
 from traced_rl.train.session import run_session
+
+log = logging.getLogger("traced_rl")
 
 
 @hydra.main(config_path="config", config_name="traced_maze", version_base=None)
 def main(cfg: DictConfig) -> None:
-    torch.set_num_threads(cfg.threads)
-    run_dir = Path(cfg.resume) if cfg.resume else Path(HydraConfig.get().runtime.output_dir)
-    config = OmegaConf.to_container(cfg, resolve=True)
-    run = build_maze_run(config)
-    if cfg.resume:
-        load_run_state(run, load_checkpoint(run_dir / "checkpoint.pt", config))
-    logger = make_logger(cfg.logger.backend, run_dir, mode=cfg.logger.mode, project=cfg.logger.project,
-                         config=config)
-
-    def evaluate() -> dict[str, float]:
-        return evaluate_suite(run.agent.actor_step, cfg.eval.suite, cfg.eval.episodes, seed=cfg.seed,
-                              deterministic=cfg.eval.deterministic, env_transforms=lambda: [run.agent.primer()],
-                              device=cfg.device)
-
-    def pictures(updates: int) -> None:  # the 16 highest-priority buffer levels
-        if cfg.logger.image_interval and run.buffer is not None and updates % cfg.logger.image_interval == 0:
-            log_top_levels(run.buffer, run_dir / "levels" / f"top_{updates:06d}.png", logger, updates)
-
+    setup_logging()
+    launch = prepare_from_hydra(cfg, MAZE_SCHEMA)  # on resume: the run's stored config, allowed changes only
+    log.info(launch.describe())
+    if launch.nothing_to_do:
+        log.info("the run has %d updates already (updates=%d): nothing to do; pass updates=<more> to continue",
+                 launch.updates_done, launch.config["updates"])
+        return
+    config, run_dir = launch.config, launch.run_dir
+    torch.set_num_threads(config["threads"])
+    with launch.guard():  # a start that fails before writing anything leaves no run dir behind
+        run = build_maze_run(config)
     try:
+        if launch.resumed:
+            load_run_state(run, launch.state)
+        e = config["eval"]
+        logger = make_logger(config["logger"]["backend"], run_dir, mode=config["logger"]["mode"],
+                             project=config["logger"]["project"], config=config)
+
+        def evaluate(progress) -> dict[str, float]:
+            return evaluate_suite(run.agent.actor_step, e["suite"], e["episodes"], seed=config["seed"],
+                                  deterministic=e["deterministic"], env_transforms=lambda: [run.agent.primer()],
+                                  device=config["device"], progress=progress)
+
+        def pictures(updates: int) -> None:  # the 16 highest-priority buffer levels
+            every = config["logger"]["image_interval"]
+            if every and run.buffer is not None and updates % every == 0:
+                log_top_levels(run.buffer, run_dir / "levels" / f"top_{updates:06d}.png", logger, updates)
+
         run_session(run, config, run_dir, logger, evaluate=evaluate, after_update=pictures)  # until `updates`
     finally:
         run.close()

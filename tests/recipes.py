@@ -31,11 +31,12 @@ def recipe_config(name: str, *overrides: str) -> dict:
 
 
 def assert_fails_before_any_work(name: str, *overrides: str, message: str, run_dir: Path) -> None:
-    """The recipe exits non-zero, names ``message`` on stderr and leaves no checkpoint in ``run_dir``."""
+    """The recipe exits non-zero (2 for a value the schema refuses, 1 for a key Hydra does not
+    know), names ``message`` on stderr and makes no ``run_dir``."""
     out = run_recipe(name, *overrides, "updates=2", f"hydra.run.dir={run_dir}", check=False)
-    assert out.returncode != 0
+    assert out.returncode in (1, 2), out.stderr[-2000:]
     assert message in out.stderr, out.stderr[-2000:]
-    assert not (run_dir / "checkpoint.pt").exists()
+    assert not run_dir.exists()
 
 
 def start_recipe(name: str, *overrides: str, stderr: Path):

@@ -69,7 +69,7 @@ def test_six_updates_equal_three_plus_resume_plus_three(tmp_path):
     recipe("algo=traced", "updates=6", f"hydra.run.dir={straight}")
     recipe("algo=traced", "updates=3", f"hydra.run.dir={split}")
     assert torch.load(split / "checkpoint.pt", weights_only=False)["state"]["ppo"]["num_updates"] == 3
-    recipe("algo=traced", "updates=6", f"resume={split}", f"hydra.run.dir={split}")
+    run_recipe("traced_bipedal", "updates=6", f"resume={split}")  # the run dir alone: its stored config
     sa = torch.load(straight / "checkpoint.pt", weights_only=False)["state"]
     sb = torch.load(split / "checkpoint.pt", weights_only=False)["state"]
     assert sa["agent"].keys() == sb["agent"].keys()
@@ -101,8 +101,8 @@ def test_bad_config_fails_before_any_work(override, message, tmp_path):
     assert_fails_before_any_work("traced_bipedal", *TINY, override, message=message, run_dir=tmp_path / "bad")
 
 
-@pytest.mark.parametrize("override,message", [("algo=ppo", "algo must be one of"),
-                                              ("preset=official", "preset must be one of"),
+@pytest.mark.parametrize("override,message", [("algo=ppo", "algo='ppo': must be one of"),
+                                              ("preset=official", "preset='official': must be one of"),
                                               ("level_buffer.num_parents=3", "level_buffer.num_parents"),
                                               ("env.workers=3", "env.workers")])
 def test_bad_values_name_the_key(override, message):

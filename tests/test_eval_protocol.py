@@ -289,5 +289,5 @@ def test_recipe_config_has_the_protocol_switch():
 
 def test_recipe_bad_protocol_fails_before_any_work(tmp_path):
     assert_fails_before_any_work("traced_bipedal", "eval.protocol=oficial", "eval.interval=0",
-                                 "logger.backend=none", message="eval.protocol must be one of 'slots', 'official'",
+                                 "logger.backend=none", message="eval.protocol='oficial': must be one of 'slots', 'official'",
                                  run_dir=tmp_path / "bad")

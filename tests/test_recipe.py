@@ -30,7 +30,7 @@ def test_six_updates_equal_three_plus_resume_plus_three(tmp_path):
     recipe("algo=traced", "updates=3", f"hydra.run.dir={split}")
     first = torch.load(split / "checkpoint.pt", weights_only=False)["state"]
     assert first["ppo"]["num_updates"] == 3
-    recipe("algo=traced", "updates=6", f"resume={split}", f"hydra.run.dir={split}")
+    run_recipe("traced_maze", "updates=6", f"resume={split}")  # the run dir alone: its stored config
     a, b = params(straight), params(split)
     assert a.keys() == b.keys()
     assert all(torch.equal(a[k], b[k]) for k in a)
@@ -40,17 +40,19 @@ def test_six_updates_equal_three_plus_resume_plus_three(tmp_path):
     assert torch.equal(sa["buffer"]["sampler"]["difficulty"], sb["buffer"]["sampler"]["difficulty"])
 
 
-def test_resume_from_another_config_is_refused(tmp_path):
+def test_a_resume_that_changes_a_fixed_key_is_refused_by_name(tmp_path):
     run = tmp_path / "run"
     recipe("algo=accel", "updates=2", f"hydra.run.dir={run}")
-    out = recipe("algo=accel", "updates=4", "level_buffer.temperature=0.5", f"resume={run}",
-                 f"hydra.run.dir={run}", check=False)
-    assert out.returncode != 0
-    assert "mismatched keys: ['level_buffer.temperature']" in out.stderr
+    before = (run / "checkpoint.pt").read_bytes()
+    out = recipe("algo=accel", "updates=4", "level_buffer.temperature=0.5", f"resume={run}", check=False)
+    assert out.returncode == 2
+    assert "level_buffer.temperature=0.5: the run has level_buffer.temperature=0.3" in out.stderr
+    assert (run / "checkpoint.pt").read_bytes() == before
+    assert not (run / "hydra" / "resume").exists() and len(list((run / "hydra").iterdir())) == 3
 
 
 @pytest.mark.parametrize("override,message", [("nosuchkey=1", "nosuchkey"), ("env.sizee=9", "sizee"),
-                                              ("algo=ppo", "algo must be one of")])
+                                              ("algo=ppo", "algo='ppo': must be one of")])
 def test_bad_config_fails_before_any_work(override, message, tmp_path):
     assert_fails_before_any_work("traced_maze", *TINY, override, message=message, run_dir=tmp_path / "bad")
 
@@ -114,7 +116,7 @@ def test_preset_decides_heads_bootstrap_and_score_reduction(preset, heads, boots
     # an explicit value wins over the preset
     run = build_maze_run(tiny_config("algo=accel", f"preset={preset}", "loss.bootstrap=true"))
     assert run.ppo.cfg.bootstrap is True
-    with pytest.raises(ValueError, match="preset must be one of"):
+    with pytest.raises(ValueError, match="preset='official': must be one of"):
         build_maze_run(tiny_config("algo=accel", "preset=official"))
 
 

@@ -34,6 +34,17 @@ def test_progress_text_counts_levels_until_the_buffer_is_warm():
     assert w.text() is None and not w.warming_up
 
 
+def test_progress_text_says_how_long_the_warm_up_has_left():
+    now = [100.0]
+    buf = LevelBuffer(capacity=100, min_fill=0.5, seed=0)
+    w = WarmupWatch(SimpleNamespace(buffer=buf), CFG, clock=lambda: now[0])
+    add(buf, 20, 0)
+    now[0] += 10.0  # 20 levels in 10 s: 30 more take 15 s
+    assert w.text() == "warm-up: levels 20/50 (~15 s left)"
+    now[0] += 290.0  # 20 levels in 300 s: 30 more take 450 s
+    assert w.text() == "warm-up: levels 20/50 (~8 min left)"
+
+
 def test_a_stalled_warm_up_warns_with_the_settings_and_a_healthy_one_does_not():
     w, buf = watch()
     with warnings.catch_warnings():

@@ -9,7 +9,11 @@ updates: 10000        # PPO updates (replay cycles; DR: every cycle)
 seed: 0
 device: cpu
 threads: 1            # torch intra-op threads; 1 is fastest on 2-core machines
-resume: null          # a run dir to continue
+resume: null          # a run dir to continue with its stored config (only updates, eval, logger,
+                      # checkpoint, threads, device, time_limit_minutes may change), or auto: the run
+                      # in hydra.run.dir if it has a checkpoint, else the latest of this algo and seed
+time_limit_minutes: 0 # finish the cycle, checkpoint and exit 0 once this much wall time has passed
+                      # (the next cycle would end past it); 0 = no limit
 
 env:
   max_steps: 2000     # TimeLimit of the training levels
@@ -87,6 +91,10 @@ checkpoint:
 hydra:
   job:
     chdir: false
-  run:
-    dir: runs/bipedal_${algo}_seed${seed}_${now:%Y%m%d-%H%M%S}
-  output_subdir: hydra
+  run:  # a new run: runs/bipedal_${algo}_seed${seed}_<time>; resume=<dir> / auto: that run's dir
+    dir: ${traced_run_dir:${resume},runs/bipedal_${algo}_seed${seed}_,${now:%Y%m%d-%H%M%S}}
+  output_subdir: ${traced_output_subdir:${resume},${hydra.run.dir},${now:%Y%m%d-%H%M%S}}
+  callbacks:
+    check:  # every key's type and range, before the run dir is made (traced_rl.train.launch)
+      _target_: traced_rl.train.launch.CheckConfig
+      schema: traced_rl.train.bipedal:BIPEDAL_SCHEMA

@@ -217,10 +217,12 @@ evaluate_maze = evaluate_entry
 def evaluate_suite(actor, suite: str | dict[str, Any] = "minigrid", episodes: int = 10, *, seed: int = 0,
                    deterministic: bool = False, env_transforms: Callable[[], list] | None = None,
                    device: str | torch.device = "cpu", protocol: str = "slots",
-                   workers: int = OFFICIAL_WORKERS) -> dict[str, float]:
+                   workers: int = OFFICIAL_WORKERS,
+                   progress: Callable[[str, int, int], None] | None = None) -> dict[str, float]:
     """Evaluate on every entry of a suite (a name of :func:`traced_rl.envs.suites.load_suite`
     or a ``{name: entry}`` dict); keys ``<name>/solved_rate`` etc. and ``mean/...``.
-    ``protocol`` and ``workers`` as :func:`run_episodes`.
+    ``protocol`` and ``workers`` as :func:`run_episodes`; ``progress(name, i, n)`` is called
+    before the ``i``-th (from 0) of the ``n`` entries.
 
     The global torch RNG state is the same after the call as before it.
     """
@@ -229,7 +231,9 @@ def evaluate_suite(actor, suite: str | dict[str, Any] = "minigrid", episodes: in
     check_protocol(protocol, workers)
     entries = load_suite(suite) if isinstance(suite, str) else suite
     out: dict[str, float] = {}
-    for name, entry in entries.items():
+    for i, (name, entry) in enumerate(entries.items()):
+        if progress is not None:
+            progress(name, i, len(entries))
         for key, value in evaluate_entry(actor, entry, episodes, seed=seed, deterministic=deterministic,
                                          env_transforms=env_transforms, device=device, protocol=protocol,
                                          workers=workers).items():

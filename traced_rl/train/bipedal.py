@@ -42,7 +42,9 @@ from traced_rl.envs.bipedal import (
     make_generator,
     make_parallel_bipedal_env,
 )
+from traced_rl.envs.bipedal.suite import _ALL as HELD_OUT_TERRAINS
 from traced_rl.envs.bipedal.suite import SOLVED_THRESHOLD
+from traced_rl.envs.bipedal.suite import SUITES as BIPEDAL_SUITES
 from traced_rl.envs.transforms import ReturnScaling
 from traced_rl.scoring import VectorTransitionModel
 from traced_rl.train import common
@@ -54,8 +56,9 @@ from traced_rl.train.common import (
     make_regret,
     replay_draws,
 )
+from traced_rl.train.schema import COMMON_KEYS, POSITIVE_INT, Key, Schema, merge_keys
 
-__all__ = ["BipedalRun", "PRESET_DEFAULTS", "GENERATORS", "resolve_preset", "build_bipedal_agent", "build_bipedal_run",
+__all__ = ["BipedalRun", "BIPEDAL_SCHEMA", "PRESET_DEFAULTS", "GENERATORS", "resolve_preset", "build_bipedal_agent", "build_bipedal_run",
            "band_proportions", "eval_suite"]
 
 #: what ``preset`` decides outside the level buffer (a ``null`` in the config takes these)
@@ -120,16 +123,42 @@ def band_proportions(buffer: LevelBuffer) -> dict[str, float]:
     return {f"band_{name.lower()}": float((bands == i).float().mean()) for i, name in enumerate(BAND_NAMES)}
 
 
-def _check(cfg: dict, spec) -> None:
-    """The cross-key rules, checked before anything is built (no ATPL or env process yet)."""
+def _across_keys(cfg: dict) -> list[str]:
+    """The rules across keys, checked before anything is built (no ATPL or env process yet)."""
     n, workers, parents = cfg["collector"]["num_envs"], cfg["env"]["workers"], cfg["level_buffer"]["num_parents"]
+    problems = []
     if workers != 0 and (workers < 2 or n % workers):
-        raise ValueError(f"env.workers must be 0 (one process) or >= 2 dividing collector.num_envs ({n}), "
-                         f"got {workers}")
+        problems.append(f"env.workers={workers}: must be 0 (one process) or >= 2 dividing collector.num_envs ({n})")
     if workers and torch.device(cfg["device"]).type != "cpu":
-        raise ValueError(f"env.workers >= 2 runs on the CPU only, got device {cfg['device']!r}")
-    if spec.editor and n % parents:
-        raise ValueError(f"collector.num_envs ({n}) must be a multiple of level_buffer.num_parents ({parents})")
+        problems.append(f"env.workers={workers}: worker processes run on the CPU only, not device={cfg['device']!r}")
+    if algorithm_spec(cfg["algo"]).editor and n % parents:
+        problems.append(f"level_buffer.num_parents={parents}: collector.num_envs ({n}) must be a multiple of it")
+    steps = n * cfg["collector"]["rollout_length"]
+    if cfg["loss"]["minibatches"] > steps:
+        problems.append(f"loss.minibatches={cfg['loss']['minibatches']}: must be <= the steps of a rollout "
+                        f"(collector.num_envs x collector.rollout_length = {steps})")
+    names = cfg["eval"]["terrains"]
+    if names is not None:
+        unknown = [t for t in names if t not in HELD_OUT_TERRAINS]
+        if unknown or not names:
+            got = f"unknown names {unknown}" if unknown else "an empty list"
+            problems.append(f"eval.terrains must be a non-empty list of names from {list(HELD_OUT_TERRAINS)}; got {got}")
+    return problems
+
+
+#: every key of ``recipes/config/traced_bipedal.yaml``: its type and range
+BIPEDAL_SCHEMA = Schema("bipedal", merge_keys(COMMON_KEYS, {
+    "env": {"max_steps": POSITIVE_INT, "workers": Key(int, min=0), "num_edits": POSITIVE_INT,
+            "return_scaling": Key(bool)},
+    "collector": {"num_envs": POSITIVE_INT, "rollout_length": POSITIVE_INT},
+    "agent": {"hidden": Key(list, item=POSITIVE_INT, nonempty=True)},
+    "loss": {"clip_value": Key(float, min=0, min_open=True, null="no value clipping"),
+             "value_loss": Key(str, choices=("l2", "smooth_l1"))},
+    "eval": {"suite": Key(str, choices=BIPEDAL_SUITES),
+             "terrains": Key(list, item=Key(str), null="all six"),
+             "protocol": Key(str, choices=("slots", "official")),
+             "workers": POSITIVE_INT},
+}), cross=(_across_keys,))
 
 
 def _make_env(cfg: dict, seed: int, device) -> BipedalLevelEnv | ParallelBipedalEnv:
@@ -153,12 +182,12 @@ def build_bipedal_run(cfg: dict) -> BipedalRun:
     (:data:`PRESET_DEFAULTS`). Bad values raise ``ValueError`` naming the key, before any
     env process starts.
     """
+    BIPEDAL_SCHEMA.validate(cfg)
     cfg = resolve_preset(cfg)
     algo = cfg["algo"]
     spec = algorithm_spec(algo)
     seed, device = int(cfg["seed"]), cfg["device"]
     e, c, lb = cfg["env"], cfg["collector"], cfg["level_buffer"]
-    _check(cfg, spec)
     torch.manual_seed(seed)
     agent = build_bipedal_agent(cfg)
     ppo = make_ppo(agent.actor, agent.critic, cfg["loss"], cfg["optim"], **_FIXED_PPO)

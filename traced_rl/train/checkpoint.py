@@ -26,11 +26,11 @@ import torch
 
 from traced_rl.train.common import UEDRun
 
-__all__ = ["RESUME_IGNORED_KEYS", "SNAPSHOT_DIR", "atomic_write", "run_state", "load_run_state", "save_checkpoint", "load_checkpoint",
+__all__ = ["RESUME_IGNORED_KEYS", "SNAPSHOT_DIR", "atomic_write", "run_state", "load_run_state", "save_checkpoint", "load_checkpoint", "read_checkpoint",
            "snapshot_path", "save_snapshot", "previous_checkpoint"]
 
 #: config keys that may differ between a checkpoint and the run that resumes it
-RESUME_IGNORED_KEYS = ("updates", "resume", "eval", "logger", "checkpoint", "threads", "device")
+RESUME_IGNORED_KEYS = ("updates", "resume", "eval", "logger", "checkpoint", "threads", "device", "time_limit_minutes")
 #: the folder of a run dir that holds its snapshots
 SNAPSHOT_DIR = "checkpoints"
 
@@ -126,7 +126,9 @@ def save_checkpoint(path: str | Path, run: UEDRun, cfg: dict) -> Path:
     """Write ``{"config", "state", "domain", "updates"}`` to ``path`` atomically (temp file + rename);
     the checkpoint it replaces is kept as :func:`previous_checkpoint` (``checkpoint.prev.pt``)."""
     path = Path(path)
-    obj = {"config": _comparable(cfg), "state": run_state(run), "domain": run.domain, "updates": run.ppo.num_updates}
+    # the whole config (less Hydra's own group): what `resume=<run dir>` continues with
+    obj = {"config": {k: v for k, v in cfg.items() if k != "hydra"}, "state": run_state(run), "domain": run.domain,
+           "updates": run.ppo.num_updates}
 
     def write(tmp: str) -> None:
         torch.save(obj, tmp)
@@ -149,8 +151,8 @@ def save_snapshot(run_dir: str | Path, run: UEDRun) -> Path:
                         snapshot_path(run_dir, updates))
 
 
-def load_checkpoint(path: str | Path, cfg: dict) -> dict[str, Any]:
-    """The state saved at ``path``; refuses one from an incompatible config, naming the keys.
+def read_checkpoint(path: str | Path) -> dict[str, Any]:
+    """The whole checkpoint at ``path`` (``config``, ``state``, ``domain``, ``updates``).
 
     A missing, truncated or corrupt file raises ``FileNotFoundError`` / ``ValueError`` that
     names what is still there: the previous checkpoint (``checkpoint.prev.pt``) and the
@@ -165,7 +167,14 @@ def load_checkpoint(path: str | Path, cfg: dict) -> dict[str, Any]:
     except Exception as err:  # torch raises unpickling, zip and EOF errors of many types
         raise ValueError(f"checkpoint {path} is truncated or corrupt ({type(err).__name__}: {err})"
                          f"{_what_is_left(path)}") from err
-    mine, theirs = _flatten(_comparable(cfg)), _flatten(saved["config"])
+    return saved
+
+
+def load_checkpoint(path: str | Path, cfg: dict) -> dict[str, Any]:
+    """The state saved at ``path``; refuses one from an incompatible config, naming the keys
+    (every key but :data:`RESUME_IGNORED_KEYS` must match). Errors as :func:`read_checkpoint`."""
+    saved = read_checkpoint(path)
+    mine, theirs = _flatten(_comparable(cfg)), _flatten(_comparable(saved["config"]))
     mismatched = sorted(k for k in mine.keys() | theirs.keys() if mine.get(k) != theirs.get(k))
     if mismatched:
         raise ValueError(f"checkpoint {path} is from an incompatible config; mismatched keys: {mismatched}")

@@ -18,6 +18,7 @@ from torchrl.envs import Compose, InitTracker, TransformedEnv
 from traced_rl.agents import MazeAgent, MazeAgentConfig, make_maze_agent
 from traced_rl.curriculum.loop import UEDLoop
 from traced_rl.envs.maze import ClutterGenerator, EmptyRoomGenerator, MazeEditor, MazeEnv
+from traced_rl.envs.maze.suite import SUITES as MAZE_SUITES
 from traced_rl.scoring import ImageTransitionModel
 from traced_rl.train import common
 from traced_rl.train.checkpoint import (
@@ -35,8 +36,17 @@ from traced_rl.train.common import (
     make_regret,
     replay_draws,
 )
+from traced_rl.train.schema import (
+    COMMON_KEYS,
+    COUNT,
+    POSITIVE_INT,
+    Key,
+    Schema,
+    divides_num_envs,
+    merge_keys,
+)
 
-__all__ = ["MazeRun", "PRESET_DEFAULTS", "resolve_preset", "build_maze_agent", "build_maze_run", "run_state", "load_run_state",
+__all__ = ["MazeRun", "MAZE_SCHEMA", "PRESET_DEFAULTS", "resolve_preset", "build_maze_agent", "build_maze_run", "run_state", "load_run_state",
            "save_checkpoint", "load_checkpoint", "RESUME_IGNORED_KEYS"]
 
 
@@ -66,6 +76,37 @@ PRESET_DEFAULTS = {
 }
 
 
+def _across_keys(cfg: dict) -> list[str]:
+    e, c, loss = cfg["env"], cfg["collector"], cfg["loss"]
+    problems = divides_num_envs(cfg)
+    interior = (e["size"] - 2) ** 2
+    if not e["max_walls"] <= interior - 1:
+        problems.append(f"env.max_walls={e['max_walls']}: must be <= {interior - 1} for env.size={e['size']} "
+                        f"(the interior has {interior} cells)")
+    if loss["minibatches"] > c["num_envs"]:
+        problems.append(f"loss.minibatches={loss['minibatches']}: must be <= collector.num_envs ({c['num_envs']}): "
+                        "the maze student's minibatches are whole rows (one env's rollout)")
+    return problems
+
+
+#: every key of ``recipes/config/traced_maze.yaml``: its type and range
+MAZE_SCHEMA = Schema("maze", merge_keys(COMMON_KEYS, {
+    "env": {
+        "size": Key(int, min=4, max=101),
+        "max_steps": POSITIVE_INT,
+        "view_size": Key(int, min=3, odd=True),
+        "max_walls": POSITIVE_INT,
+        "num_edits": POSITIVE_INT,
+        "randomize_start_dir": Key(bool, null="the preset decides: reference true, paper false"),
+    },
+    "collector": {"num_envs": POSITIVE_INT, "rollout_length": POSITIVE_INT},
+    "agent": {"hidden_size": POSITIVE_INT,
+              "heads": Key(list, item=POSITIVE_INT, null="the preset decides: paper [32, 32], reference [32]")},
+    "eval": {"suite": Key(str, choices=MAZE_SUITES)},
+    "logger": {"image_interval": COUNT},
+}), cross=(_across_keys,))
+
+
 def resolve_preset(cfg: dict) -> dict:
     """A copy of ``cfg`` with every ``null`` that the preset decides filled in."""
     return common.resolve_preset(cfg, PRESET_DEFAULTS)
@@ -86,6 +127,7 @@ def build_maze_run(cfg: dict) -> MazeRun:
     ``env.randomize_start_dir`` follow ``preset`` (:data:`PRESET_DEFAULTS`), and so do the
     level buffer's switches (``level_buffer.replay_draws`` among them).
     """
+    MAZE_SCHEMA.validate(cfg)
     cfg = resolve_preset(cfg)
     algo = cfg["algo"]
     spec = algorithm_spec(algo)

@@ -1,11 +1,11 @@
 """The recipes' outer loop: cycles until ``updates`` PPO updates, with logging, evaluation,
-checkpoints and a clean stop on SIGINT / SIGTERM.
+checkpoints and a clean stop on SIGINT / SIGTERM or at ``time_limit_minutes``.
 
-    run_session(run, config, run_dir, logger, evaluate=lambda: evaluate_suite(...))
+    run_session(run, config, run_dir, logger, evaluate=lambda progress: evaluate_suite(..., progress=progress))
 
 Every cycle's metrics (``UEDLoop.cycle``, plus ``time/cycle_s`` and
 ``time/env_steps_per_s``) are logged at step = PPO updates so far. Whenever a cycle takes
-an update: every ``eval.interval`` updates ``evaluate()`` runs and its results are logged
+an update: every ``eval.interval`` updates ``evaluate(progress)`` runs and its results are logged
 under ``eval/`` (``time/eval_s``), ``after_update(updates)`` runs (e.g. pictures of the
 buffer), and every ``checkpoint.interval`` updates the run is checkpointed (and, with
 ``checkpoint.keep``, a snapshot archived in ``checkpoints/update_<N>.pt``); the run is
@@ -19,6 +19,7 @@ rollout) warns, naming the settings behind it (:class:`WarmupWatch`).
 
 from __future__ import annotations
 
+import logging
 import math
 import signal
 import time
@@ -27,11 +28,15 @@ from collections.abc import Callable
 from pathlib import Path
 
 from tqdm import tqdm
+from tqdm.contrib.logging import logging_redirect_tqdm
 
 from traced_rl.train.checkpoint import save_checkpoint, save_snapshot
 from traced_rl.train.common import UEDRun
+from traced_rl.train.launch import resume_command
 
-__all__ = ["run_session", "WarmupWatch"]
+__all__ = ["run_session", "WarmupWatch", "TimeLimit"]
+
+log = logging.getLogger("traced_rl")
 
 
 class WarmupWatch:
@@ -43,7 +48,9 @@ class WarmupWatch:
     warns when ``collector.rollout_length < env.max_steps`` (longer episodes are never scored).
     """
 
-    def __init__(self, run: UEDRun, cfg: dict, *, patience: int = 50, horizon: int = 2000, max_warnings: int = 3):
+    def __init__(self, run: UEDRun, cfg: dict, *, patience: int = 50, horizon: int = 2000, max_warnings: int = 3,
+                 clock: Callable[[], float] = time.perf_counter):
+        self.clock = clock
         self.buffer = run.buffer
         self.patience, self.horizon, self.max_warnings = patience, horizon, max_warnings
         self.rollout_length = cfg["collector"]["rollout_length"]
@@ -51,6 +58,8 @@ class WarmupWatch:
         self.needed = 0 if self.buffer is None else max(1, math.ceil(self.buffer.config.min_fill * self.buffer.capacity))
         self._stalled = 0
         self._size_at_stall = 0
+        self._start_size = 0 if self.buffer is None else len(self.buffer)
+        self._start_time = clock()
         self._warnings = 0
         if self.warming_up and self.rollout_length < self.max_steps:
             warnings.warn(f"collector.rollout_length ({self.rollout_length}) < env.max_steps ({self.max_steps}): "
@@ -62,8 +71,17 @@ class WarmupWatch:
         return self.buffer is not None and len(self.buffer) < self.needed
 
     def text(self) -> str | None:
-        """``warm-up: levels n/needed`` while warming up, else ``None``."""
-        return f"warm-up: levels {len(self.buffer)}/{self.needed}" if self.warming_up else None
+        """``warm-up: levels n/needed (~ETA)`` while warming up, else ``None``; the ETA is
+        from the levels gained per second so far."""
+        if not self.warming_up:
+            return None
+        n = len(self.buffer)
+        gained, seconds = n - self._start_size, self.clock() - self._start_time
+        eta = ""
+        if gained > 0 and seconds >= 5:  # a rate over a few seconds at least
+            left = (self.needed - n) * seconds / gained
+            eta = f" (~{left / 60:.0f} min left)" if left >= 90 else f" (~{left:.0f} s left)"
+        return f"warm-up: levels {n}/{self.needed}{eta}"
 
     def after_cycle(self, stepped: bool) -> None:
         if stepped or not self.warming_up:
@@ -89,58 +107,119 @@ class WarmupWatch:
             f"or lower level_buffer.capacity / level_buffer.min_fill.", RuntimeWarning, stacklevel=2)
 
 
+class TimeLimit:
+    """``time_limit_minutes``: stop before the next cycle would end past the limit.
+
+    The next cycle is predicted to take as long as the longest one so far (an evaluation or a
+    checkpoint included), so a run stops with time to spare for its last checkpoint.
+    """
+
+    def __init__(self, minutes: float) -> None:
+        self.seconds = 60.0 * minutes
+        self.start = time.perf_counter()
+        self.longest = 0.0
+
+    def after_cycle(self, seconds: float) -> None:
+        self.longest = max(self.longest, seconds)
+
+    @property
+    def reached(self) -> bool:
+        return self.seconds > 0 and time.perf_counter() - self.start + self.longest >= self.seconds
+
+
 def run_session(run: UEDRun, cfg: dict, run_dir: str | Path, logger, *,
-                evaluate: Callable[[], dict[str, float]] | None = None,
+                evaluate: Callable[..., dict[str, float]] | None = None,
                 after_update: Callable[[int], None] | None = None) -> Path:
-    """Train ``run`` until ``cfg["updates"]`` PPO updates (or a signal); returns the checkpoint path.
+    """Train ``run`` until ``cfg["updates"]`` PPO updates, a signal or ``time_limit_minutes``;
+    returns the checkpoint path.
 
     Args:
-        cfg: the resolved recipe config (reads ``updates``, ``eval.interval``, ``checkpoint.interval``
-            and ``checkpoint.keep``).
+        cfg: the resolved recipe config (reads ``updates``, ``time_limit_minutes``, ``eval.interval``,
+            ``checkpoint.interval`` and ``checkpoint.keep``).
         run_dir: the checkpoint goes to ``run_dir / "checkpoint.pt"``, snapshots to ``run_dir / "checkpoints"``.
         logger: anything with ``log_scalar(name, value, step)``.
+        evaluate: ``evaluate(progress)`` returns the ``eval/`` metrics; it calls
+            ``progress(name, i, n)`` before the ``i``-th of its ``n`` held-out entries (the bar
+            shows ``evaluating: name i/n``).
+
+    What the console shows goes through :mod:`logging` (``traced_rl``), so it is in the run's
+    log file too: the checkpoints, each evaluation's mean solved rate, the end of the warm-up,
+    and at the end why the run stopped and how to continue it.
     """
-    ckpt = Path(run_dir) / "checkpoint.pt"
+    run_dir = Path(run_dir)
+    ckpt = run_dir / "checkpoint.pt"
     eval_every, ckpt_every = cfg["eval"]["interval"], cfg["checkpoint"]["interval"]
     keep = cfg["checkpoint"].get("keep", True)
+    limit = TimeLimit(cfg.get("time_limit_minutes") or 0)
 
     def checkpoint() -> None:
         save_checkpoint(ckpt, run, cfg)
         if keep:
             save_snapshot(run_dir, run)
 
-    stop = {"now": False}  # SIGINT / SIGTERM: finish the cycle, checkpoint, return
-    previous = {sig: signal.signal(sig, lambda *_: stop.update(now=True)) for sig in (signal.SIGINT, signal.SIGTERM)}
+    stop = {"signal": None}  # SIGINT / SIGTERM: finish the cycle, checkpoint, return
+    previous = {sig: signal.signal(sig, lambda signum, _: stop.update(signal=signal.Signals(signum).name))
+                for sig in (signal.SIGINT, signal.SIGTERM)}
     progress = tqdm(total=cfg["updates"], initial=run.ppo.num_updates, unit="update", dynamic_ncols=True)
     warmup = WarmupWatch(run, cfg)
+    was_warming = warmup.warming_up
     start_steps, start = run.loop.counters.env_steps, time.perf_counter()
+
+    def show(status: str) -> None:
+        progress.set_postfix_str(status)
+        progress.refresh()
+
+    def eval_progress(name: str, i: int, n: int) -> None:
+        show(f"evaluating: {name} {i + 1}/{n}")
+
+    why = "done"
     try:
-        while run.ppo.num_updates < cfg["updates"] and not stop["now"]:
-            before = run.ppo.num_updates
-            tic = time.perf_counter()
-            metrics = run.loop.cycle()
-            metrics["time/cycle_s"] = time.perf_counter() - tic
-            elapsed = time.perf_counter() - start
-            metrics["time/env_steps_per_s"] = (run.loop.counters.env_steps - start_steps) / max(elapsed, 1e-9)
-            updates = run.ppo.num_updates
-            stepped = updates > before
-            if evaluate is not None and eval_every and stepped and updates % eval_every == 0:
+        with logging_redirect_tqdm(loggers=[logging.getLogger()]):
+            while run.ppo.num_updates < cfg["updates"]:
+                if stop["signal"] is not None:
+                    why = f"stopped by {stop['signal']}"
+                    break
+                if limit.reached:
+                    why = f"time limit ({cfg['time_limit_minutes']} min) reached"
+                    break
+                before = run.ppo.num_updates
                 tic = time.perf_counter()
-                metrics.update({f"eval/{k}": v for k, v in evaluate().items()})
-                metrics["time/eval_s"] = time.perf_counter() - tic
-            for name, value in metrics.items():
-                logger.log_scalar(name, value, step=updates)
-            if after_update is not None and stepped:
-                after_update(updates)
-            if ckpt_every and stepped and updates % ckpt_every == 0:
-                checkpoint()
-            warmup.after_cycle(stepped)
-            progress.update(updates - before)
-            status = warmup.text()
-            progress.set_postfix_str(f"{status + ', ' if status else ''}steps_per_s={metrics['time/env_steps_per_s']:.0f}")
-        checkpoint()
+                metrics = run.loop.cycle()
+                metrics["time/cycle_s"] = time.perf_counter() - tic
+                elapsed = time.perf_counter() - start
+                metrics["time/env_steps_per_s"] = (run.loop.counters.env_steps - start_steps) / max(elapsed, 1e-9)
+                updates = run.ppo.num_updates
+                stepped = updates > before
+                if was_warming and not warmup.warming_up:
+                    was_warming = False
+                    log.info("warm-up done after %d cycles: the level buffer holds %d levels",
+                             run.loop.counters.cycles, len(run.buffer))
+                if evaluate is not None and eval_every and stepped and updates % eval_every == 0:
+                    eval_tic = time.perf_counter()
+                    metrics.update({f"eval/{k}": v for k, v in evaluate(eval_progress).items()})
+                    metrics["time/eval_s"] = time.perf_counter() - eval_tic
+                    mean = metrics.get("eval/mean/solved_rate")
+                    log.info("update %d: held-out solved rate %s (mean over the suite, %.0f s)", updates,
+                             "n/a" if mean is None else f"{mean:.3f}", metrics["time/eval_s"])
+                for name, value in metrics.items():
+                    logger.log_scalar(name, value, step=updates)
+                if after_update is not None and stepped:
+                    after_update(updates)
+                if ckpt_every and stepped and updates % ckpt_every == 0:
+                    checkpoint()
+                    log.info("update %d: checkpoint %s", updates, ckpt)
+                warmup.after_cycle(stepped)
+                limit.after_cycle(time.perf_counter() - tic)
+                progress.update(updates - before)
+                status = warmup.text()
+                show(f"{status + ', ' if status else ''}steps_per_s={metrics['time/env_steps_per_s']:.0f}")
+            checkpoint()
     finally:
         progress.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+    updates = run.ppo.num_updates
+    log.info("%s at update %d of %d; run dir: %s", why, updates, cfg["updates"], run_dir)
+    if updates < cfg["updates"]:
+        log.info("resume with: %s", resume_command(run_dir))
     return ckpt

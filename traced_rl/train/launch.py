@@ -1,0 +1,328 @@
+"""From Hydra's composed config to a checked one, a run dir and (on resume) the saved state.
+
+    launch = prepare_from_hydra(cfg, MAZE_SCHEMA)   # in the recipe's main
+    with launch.guard():                            # a failed start leaves no empty run dir
+        run = build_maze_run(launch.config)
+        if launch.state is not None:
+            load_run_state(run, launch.state)
+
+What the recipes' command line means here:
+
+* ``resume=runs/x`` continues that run with **its own stored config** (the checkpoint's).
+  Keys that may change on a resume (:data:`RESUME_MAY_CHANGE`: ``updates``, ``eval``,
+  ``logger``, ``checkpoint``, ``threads``, ``device``, ``time_limit_minutes``) take the
+  command line's value; any other key given on the command line must equal the stored one,
+  or the start is refused, naming the key and both values.
+* ``resume=auto`` continues the run in ``hydra.run.dir`` if it holds a checkpoint (a fixed
+  run dir, as a cluster job that is requeued), else the latest run of the same algo and seed
+  under the default ``runs/<algo>_seed<seed>_*`` (``runs/bipedal_...`` for BipedalWalker),
+  else starts a new run.
+* Every key is checked against the recipe's :class:`~traced_rl.train.schema.Schema`
+  before any work, in a Hydra callback (:class:`CheckConfig`) that runs before Hydra makes the
+  run dir.
+
+The YAML of each recipe wires this up: ``hydra.run.dir`` goes through the ``traced_run_dir``
+resolver (a resumed run stays in its own dir), ``hydra.output_subdir`` through
+``traced_output_subdir`` (a resume's Hydra files go to ``hydra/resume_<time>/`` and leave
+the run's own ``hydra/`` alone), and ``hydra.callbacks.check`` is :class:`CheckConfig`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import shutil
+import sys
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hydra.experimental.callback import Callback
+from omegaconf import DictConfig, OmegaConf
+
+from traced_rl.train.checkpoint import read_checkpoint
+from traced_rl.train.schema import ConfigError, Schema, flatten
+
+__all__ = ["Launch", "prepare", "prepare_from_hydra", "CheckConfig", "RESUME_MAY_CHANGE", "latest_run",
+           "setup_logging", "resume_command"]
+
+log = logging.getLogger("traced_rl")
+
+#: top-level keys and groups whose values may differ between a run and its resume
+RESUME_MAY_CHANGE = ("updates", "resume", "eval", "logger", "checkpoint", "threads", "device", "time_limit_minutes")
+
+
+def _may_change(key: str) -> bool:
+    return key.split(".")[0] in RESUME_MAY_CHANGE
+
+
+# ----------------------------------------------------------------------------- run dirs
+def latest_run(prefix: str | Path) -> Path | None:
+    """The run dir named ``<prefix><anything>`` with the newest ``checkpoint.pt``, if any
+    (``prefix`` e.g. ``runs/traced_seed0_``)."""
+    prefix = Path(prefix)
+    parent = prefix.parent
+    if not parent.is_dir():
+        return None
+    found = [d for d in parent.iterdir() if d.name.startswith(prefix.name) and (d / "checkpoint.pt").is_file()]
+    return max(found, key=lambda d: (d / "checkpoint.pt").stat().st_mtime) if found else None
+
+
+def _run_dir(resume: str | None, prefix: str, stamp: str) -> str:
+    """``hydra.run.dir``: the resumed run's dir, or ``<prefix><stamp>`` for a new one."""
+    if resume is None:
+        return f"{prefix}{stamp}"
+    if resume == "auto":
+        found = latest_run(prefix)
+        return str(found) if found is not None else f"{prefix}{stamp}"
+    return str(resume)
+
+
+def _output_subdir(resume: str | None, run_dir: str, stamp: str) -> str:
+    """``hydra.output_subdir``: ``hydra`` for a new run, ``hydra/resume_<stamp>`` for a resume."""
+    if resume is None or (resume == "auto" and not (Path(run_dir) / "checkpoint.pt").is_file()):
+        return "hydra"
+    return f"hydra/resume_{stamp}"
+
+
+for _name, _fn in (("traced_run_dir", _run_dir), ("traced_output_subdir", _output_subdir)):
+    if not OmegaConf.has_resolver(_name):
+        OmegaConf.register_new_resolver(_name, _fn)
+
+
+# ----------------------------------------------------------------------------- the launch
+@dataclass
+class Launch:
+    """A checked start: the config to build the run from, where it lives, what it continues.
+
+    Attributes:
+        config: the effective config (for a resume: the stored one plus the allowed changes).
+        run_dir: the run dir (Hydra has made it by the time the recipe's main runs).
+        state: the checkpoint's state to load into the run (``None`` for a new run).
+        updates_done: PPO updates the resumed run has (0 for a new run).
+        changed: ``{key: (stored, new)}`` of a resume's changed keys.
+    """
+
+    config: dict
+    run_dir: Path
+    state: dict | None = None
+    updates_done: int = 0
+    changed: dict[str, tuple[Any, Any]] = field(default_factory=dict)
+
+    @property
+    def resumed(self) -> bool:
+        return self.state is not None
+
+    @property
+    def nothing_to_do(self) -> bool:
+        """A resume whose ``updates`` the run has already reached."""
+        return self.resumed and self.config["updates"] <= self.updates_done
+
+    def describe(self) -> str:
+        """One line for the log: what starts, where."""
+        if not self.resumed:
+            return f"run dir: {self.run_dir} (new run: algo={self.config['algo']} seed={self.config['seed']})"
+        changes = ", ".join(f"{k} {_brief(a)} -> {_brief(b)}" for k, (a, b) in self.changed.items())
+        return (f"run dir: {self.run_dir} (resuming at update {self.updates_done} of {self.config['updates']}, "
+                f"with the run's stored config{'; changed: ' + changes if changes else ''})")
+
+    @contextlib.contextmanager
+    def guard(self) -> Iterator[None]:
+        """If the body fails and the run dir holds nothing but what Hydra wrote at the start
+        (``hydra/``, the ``.log`` file), remove it: a failed start leaves no empty run dir."""
+        try:
+            yield
+        except BaseException:
+            if not self.resumed and _only_hydra_files(self.run_dir):
+                logging.shutdown()  # Hydra's file handler holds the .log open
+                shutil.rmtree(self.run_dir, ignore_errors=True)
+                print(f"removed the run dir {self.run_dir}: the run failed before writing anything", file=sys.stderr)
+            raise
+
+
+def _brief(value: Any) -> str:
+    return "null" if value is None else str(value)
+
+
+def _only_hydra_files(run_dir: Path) -> bool:
+    if not run_dir.is_dir():
+        return False
+    for entry in run_dir.iterdir():
+        if entry.name == "hydra" or (entry.is_file() and entry.suffix == ".log"):
+            continue
+        if entry.is_dir() and not any(entry.rglob("*")):  # an empty metrics/ or checkpoints/
+            continue
+        return False
+    return True
+
+
+def override_keys(overrides: Sequence[str]) -> list[str]:
+    """The config keys that command-line ``overrides`` set (``+a.b=1`` -> ``a.b``)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    return [o.key_or_group for o in OverridesParser.create().parse_overrides(list(overrides))]
+
+
+def _set(cfg: dict, dotted: str, value: Any) -> None:
+    *groups, last = dotted.split(".")
+    node = cfg
+    for g in groups:
+        node = node.setdefault(g, {})
+    node[last] = value
+
+
+def _get(cfg: Mapping, dotted: str, default: Any = KeyError) -> Any:
+    node: Any = cfg
+    for part in dotted.split("."):
+        if not isinstance(node, Mapping) or part not in node:
+            if default is KeyError:
+                raise KeyError(dotted)
+            return default
+        node = node[part]
+    return node
+
+
+_MISSING = object()
+
+
+def prepare(composed: Mapping, overrides: Sequence[str], run_dir: str | Path, schema: Schema) -> Launch:
+    """Check a start and work out what it is (see the module docstring).
+
+    Args:
+        composed: the recipe's config as Hydra composed it, without the ``hydra`` group.
+        overrides: the command line's task overrides (``["algo=accel", "updates=200"]``).
+        run_dir: the run dir Hydra resolved (``hydra.run.dir``).
+        schema: the recipe's schema.
+
+    Raises :class:`~traced_rl.train.schema.ConfigError` (bad values, or a resume that changes
+    a key it may not, each named), ``FileNotFoundError`` / ``ValueError`` for a missing or
+    corrupt checkpoint (naming what is left).
+    """
+    composed = OmegaConf.to_container(composed, resolve=True) if isinstance(composed, DictConfig) else dict(composed)
+    composed.pop("hydra", None)
+    run_dir = Path(run_dir)
+    resume = composed.get("resume")
+    if resume is None or (resume == "auto" and not (run_dir / "checkpoint.pt").is_file()):
+        if resume == "auto":
+            composed["resume"] = None
+        schema.validate(composed)
+        return Launch(composed, run_dir)
+    if not isinstance(resume, str):
+        raise ConfigError([f"resume={resume!r}: must be a run dir, auto, or null"])
+    resume_dir = run_dir if resume == "auto" else Path(resume)
+    if resume_dir.resolve() != run_dir.resolve():
+        raise ConfigError([f"resume={resume} but hydra.run.dir={run_dir}: a resumed run continues in its own dir "
+                           f"(leave hydra.run.dir out)"])
+    if not resume_dir.is_dir():
+        raise ConfigError([f"resume={resume}: no such run dir"])
+    saved = read_checkpoint(resume_dir / "checkpoint.pt")
+    if saved.get("domain", schema.domain) != schema.domain:
+        raise ConfigError([f"resume={resume}: that is a {saved['domain']} run, this recipe trains {schema.domain}"])
+    stored = flatten(saved["config"])
+    mine = flatten(composed)
+    given = set(override_keys(overrides))
+    effective: dict = {}
+    changed: dict[str, tuple[Any, Any]] = {}
+    refused = []
+    for key, value in mine.items():
+        old = stored.get(key, _MISSING)
+        if old is _MISSING:  # a key newer than the run (or one that may change): this start's value
+            _set(effective, key, value)
+            continue
+        if key in given and value != old:
+            if _may_change(key):
+                if key != "resume":
+                    changed[key] = (old, value)
+                _set(effective, key, value)
+                continue
+            refused.append(f"{key}={_brief(value)}: the run has {key}={_brief(old)}; a resume may change only "
+                           f"{', '.join(RESUME_MAY_CHANGE)} (start a new run for another {key})")
+            continue
+        _set(effective, key, old)
+    # groups given whole (`eval={...}`) or keys the run has and this version dropped
+    for key, old in stored.items():
+        if _get(effective, key, _MISSING) is _MISSING and key in schema_keys(schema):
+            _set(effective, key, old)
+    if refused:
+        raise ConfigError(refused)
+    effective["resume"] = str(resume_dir)
+    schema.validate(effective)
+    return Launch(effective, resume_dir, state=saved["state"], updates_done=int(saved.get("updates", 0)),
+                  changed=changed)
+
+
+def schema_keys(schema: Schema) -> set[str]:
+    from traced_rl.train.schema import Key
+
+    def walk(node: Mapping, prefix: str) -> Iterator[str]:
+        for k, v in node.items():
+            if isinstance(v, Key):
+                yield f"{prefix}{k}"
+            else:
+                yield from walk(v, f"{prefix}{k}.")
+    return set(walk(schema.keys, ""))
+
+
+def prepare_from_hydra(cfg: DictConfig, schema: Schema) -> Launch:
+    """:func:`prepare` with the overrides and the run dir of the running Hydra job; if it
+    fails, a run dir with nothing but Hydra's files is removed."""
+    from hydra.core.hydra_config import HydraConfig
+
+    hc = HydraConfig.get()
+    run_dir = Path(hc.runtime.output_dir)
+    if cfg.get("resume") is not None:  # never remove a dir that a resume points at
+        return prepare(cfg, list(hc.overrides.task), run_dir, schema)
+    with Launch({}, run_dir).guard():  # in a sweep (-m) the jobs' dirs exist before this check
+        return prepare(cfg, list(hc.overrides.task), run_dir, schema)
+
+
+class CheckConfig(Callback):
+    """Hydra callback (``hydra.callbacks.check``): checks the start before Hydra makes the run
+    dir; a bad one exits with status 2 and the problems on stderr, and no run dir is made.
+
+    Args:
+        schema: ``"module:NAME"`` of the recipe's :class:`~traced_rl.train.schema.Schema`.
+    """
+
+    def __init__(self, schema: str) -> None:
+        self.schema = schema
+
+    def _schema(self) -> Schema:
+        import importlib
+
+        module, name = self.schema.split(":")
+        return getattr(importlib.import_module(module), name)
+
+    def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
+        task = OmegaConf.to_container(config, resolve=False)
+        task.pop("hydra", None)
+        try:
+            task = OmegaConf.to_container(OmegaConf.create(task), resolve=True)
+            prepare(task, list(config.hydra.overrides.task), str(config.hydra.run.dir), self._schema())
+        except (ConfigError, FileNotFoundError, ValueError) as err:
+            print(f"error: {err}", file=sys.stderr)
+            raise SystemExit(2) from None
+
+
+# ----------------------------------------------------------------------------- the console
+def setup_logging() -> None:
+    """What the console shows also goes to the run's log file (Hydra's job logging): our
+    messages and warnings; TorchRL's own lines lose their colour codes and, unless
+    ``RL_LOGGING_LEVEL`` says otherwise, its INFO chatter."""
+    logging.captureWarnings(True)
+    torchrl_log = logging.getLogger("torchrl")
+    for handler in list(torchrl_log.handlers):
+        torchrl_log.removeHandler(handler)
+    torchrl_log.propagate = True  # through Hydra's handlers: console and the .log file, no colours
+    if "RL_LOGGING_LEVEL" not in os.environ:
+        torchrl_log.setLevel(logging.WARNING)
+
+
+def resume_command(run_dir: str | Path) -> str:
+    """``python <this recipe> resume=<run_dir>``: how to continue a run."""
+    script = Path(sys.argv[0])
+    with contextlib.suppress(ValueError):
+        script = script.resolve().relative_to(Path.cwd())
+    return f"python {script} resume={run_dir}"
