@@ -265,3 +265,61 @@ def test_cli(tmp_path):
     assert out.exists() and out.stat().st_size > 0
     assert iio.imread(out).ndim == 3
     assert gif.exists() and 1 <= iio.imread(gif, index=None).shape[0] <= 11
+
+
+def extent(mask: np.ndarray) -> tuple[int, int, int, int]:
+    """``(x0, y0, x1, y1)`` pixel bounds (inclusive) of a non-empty mask."""
+    ys, xs = np.nonzero(mask)
+    assert len(xs), "nothing of that colour in the picture"
+    return int(xs.min()), int(ys.min()), int(xs.max()), int(ys.max())
+
+
+@pytest.mark.parametrize("size", [15, 21, 51, 101])
+def test_markers_are_no_specks_on_big_mazes(size):
+    """Goal and agent fill one cell up to 25 cells a side and 1/25 of the picture's side from
+    there on: on PerfectMazeLarge / XL sizes they take the same share of the picture (and the
+    triangle the same fraction of its square) as the cell-sized markers of a 25x25 maze."""
+    from traced_rl.envs.maze.render import MARKER_FRACTION, marker_size
+
+    tile = 8
+    level = MazeLevel.empty(size)
+    ax, ay = size // 2, size // 3
+    img = render_level(level, tile=tile, agent_pos=(ax, ay), agent_dir=0)
+    side = size * tile
+    marker = tile if size <= 25 else MARKER_FRACTION * side  # pixels: a cell, or 1/25 of the picture
+    n = marker_size(size, size, tile)
+    assert n == pytest.approx(marker, abs=0.5)
+
+    r, g, b = (img[..., k].astype(int) for k in range(3))
+    gx0, gy0, gx1, gy1 = extent((g > r + 60) & (g > b + 60))  # the goal's green (grid lines included)
+    assert gx1 - gx0 + 1 == gy1 - gy0 + 1 == n
+    gx, gy = size - 2, size - 2  # the goal cell, next to the border: the square stays in the picture
+    assert gx0 <= gx * tile and gx1 >= (gx + 1) * tile - 1 and gy0 <= gy * tile and gy1 >= (gy + 1) * tile - 1
+    assert gx1 < side and gy1 < side
+
+    x0, y0, x1, y1 = extent(red_mask(img))
+    width, height = x1 - x0 + 1, y1 - y0 + 1
+    # the east-facing triangle spans 0.76 of its square's width and 0.62 of its height
+    # (pixels at least half covered: the thin tip loses a pixel or two)
+    assert width == pytest.approx(0.76 * n, abs=2) and height == pytest.approx(0.62 * n, abs=2)
+    cx, cy = (ax + 0.5) * tile, (ay + 0.5) * tile  # centred on the agent's cell
+    assert (x0 + x1 + 1) / 2 == pytest.approx(cx, abs=1.5) and (y0 + y1 + 1) / 2 == pytest.approx(cy, abs=1.5)
+    if size > 25:
+        assert width / side == pytest.approx(0.76 * MARKER_FRACTION, abs=2.5 / side)  # not a speck
+
+
+def test_big_maze_markers_at_the_border_stay_in_the_picture():
+    """An agent in the corner cell of a 101x101 maze: its triangle is cut by nothing and still
+    covers its cell; facing north it points up."""
+    from traced_rl.envs.maze.render import marker_size
+
+    tile, size = 8, 101
+    img = render_level(MazeLevel.empty(size), tile=tile, agent_pos=(1, 1), agent_dir=3)
+    n = marker_size(size, size, tile)
+    assert n > 3 * tile
+    x0, y0, x1, y1 = extent(red_mask(img))
+    assert x0 >= 0 and y0 >= 0 and x1 < n and y1 < n  # shifted inwards, inside the picture
+    assert x0 <= tile and x1 >= 2 * tile - 1 and y0 <= tile and y1 >= 2 * tile - 1  # over cell (1, 1)
+    assert x1 - x0 + 1 == pytest.approx(0.62 * n, abs=1.5) and y1 - y0 + 1 == pytest.approx(0.76 * n, abs=1.5)
+    tip_row = red_mask(img)[y0]
+    assert abs(np.nonzero(tip_row)[0].mean() - (x0 + x1) / 2) <= 1.5  # the tip is the top middle

@@ -194,11 +194,13 @@ def test_report_end_to_end(results, tmp_path):
         assert image.ndim == 3 and image.shape[0] >= 150 and image.shape[1] >= 300, (name, image.shape)
         assert image.std() > 0  # not a blank canvas
         assert f"]({name})" in text
+    assert "- `gallery_dr_4.png` is not drawn: DR keeps no level buffer" in text and not (out / "gallery_dr_4.png").exists()
     gifs = sorted(p.name for p in out.glob("episode_*.gif"))
     assert len(gifs) == 4 and all(g.split("_")[1] in ("accel", "dr") for g in gifs)  # 2 algos x the 2 envs
     frames = iio.imread(out / gifs[0])
     assert frames.ndim == 4 and frames.shape[0] > 1 and frames.shape[3] == 3
-    wandb_run = next((out / "wandb").glob("offline-run-*"))  # the W&B report run, with the figures as media
+    assert "wandb" not in done.stdout + done.stderr  # W&B prints nothing
+    [wandb_run] = (out / "wandb").glob("offline-run-*")  # the W&B report run, with the figures as media
     assert list(wandb_run.glob("run-*.wandb"))
     logged = {p.name.split("_")[0] for p in (wandb_run / "files" / "media" / "images" / "report").glob("*.png")}
     assert logged >= {"aggregates", "heldout", "complexity", "gallery"}
@@ -252,6 +254,77 @@ def test_report_of_a_table_whose_runs_are_gone(tmp_path):
     line = next(x for x in text.splitlines() if x.startswith("| SimpleCrossing"))
     assert line == "| SimpleCrossing | **1.00 ± 0.00** | <u>0.75 ± 0.25</u> | 0.25 ± 0.25 |"  # TRACED, ACCEL, DR
     assert "run dirs not found" in text and "aggregates_10.png" in text
+
+
+def fake_run(path: Path, scalars: dict[str, str]) -> Path:
+    """A run dir with only training logs (``{metric: csv text}``): no snapshots."""
+    for name, text in scalars.items():
+        csv_path = path / "metrics" / "scalars" / f"{name}.csv"
+        csv_path.parent.mkdir(parents=True, exist_ok=True)
+        csv_path.write_text(text)
+    return path
+
+
+def test_report_draws_no_empty_figure_and_says_why(tmp_path):
+    """Runs shorter than eval.interval logged no eval/ metrics: no heldout_vs_updates.png (a
+    stale one of an earlier report goes too), no section, a note; DR-only runs: no complexity.png."""
+    accel = fake_run(tmp_path / "accel", {"level_buffer/weighted_num_blocks": "1,2.0\n2,3.0\n",
+                                           "level_buffer/weighted_shortest_path_length": "1,4.0\n2,5.0\n",
+                                           "train/solved_rate": "1,0.0\n2,0.5\n"})
+    rows = synthetic_rows({("accel", 0, "SimpleCrossing"): [1, 0]})
+    for r in rows:
+        r["run"] = str(accel)
+    out = tmp_path / "report"
+    out.mkdir()
+    (out / "heldout_vs_updates.png").write_bytes(b"an earlier report's figure")
+    text = make_report([write(rows, tmp_path / "r.csv")], out, reps=20, wandb="off").read_text()
+    assert not (out / "heldout_vs_updates.png").exists()
+    assert "](heldout_vs_updates.png)" not in text and "## Held-out solved rate during training" not in text
+    notes = text.split("## Notes")[1]
+    assert ("- `heldout_vs_updates.png` is not drawn: no `eval/` metrics in the runs' metrics: runs shorter than "
+            "`eval.interval` updates") in notes
+    assert (out / "complexity.png").exists() and "](complexity.png)" in text  # its metrics were logged
+
+    dr = fake_run(tmp_path / "dr", {"eval/mean/solved_rate": "2,0.25\n4,0.5\n"})
+    rows = synthetic_rows({("dr", 0, "SimpleCrossing"): [1, 0]})
+    for r in rows:
+        r["run"] = str(dr)
+    text = make_report([write(rows, tmp_path / "dr.csv")], tmp_path / "dr_report", reps=20, wandb="off").read_text()
+    assert (tmp_path / "dr_report" / "heldout_vs_updates.png").exists() and "](heldout_vs_updates.png)" in text
+    assert not (tmp_path / "dr_report" / "complexity.png").exists() and "## Emergent complexity" not in text
+    assert ("- `complexity.png` is not drawn: no `level_buffer/weighted_*` metrics in the runs' metrics: DR keeps "
+            "no level buffer") in text
+
+    gone = make_report([write(synthetic_rows({("accel", 0, "SimpleCrossing"): [1]}), tmp_path / "gone.csv")],
+                       tmp_path / "gone", reps=20, wandb="off").read_text()
+    assert "- `heldout_vs_updates.png` is not drawn: none of the run dirs was found" in gone
+    assert not list((tmp_path / "gone").glob("*.png"))[1:]  # only the aggregates figure
+    assert [p.name for p in (tmp_path / "gone").glob("*.png")] == ["aggregates_10.png"]
+
+
+def test_report_wandb_is_opt_in_quiet_and_replaced_on_a_rerun(tmp_path):
+    """Default: no W&B run. --wandb offline: nothing from W&B on the console, and a second
+    report into the same folder leaves one W&B run (the same id), not two."""
+    pytest.importorskip("wandb")
+    from traced_rl.eval.report_wandb import RUN_ID_FILE
+
+    table = write(synthetic_rows({("accel", 0, "SimpleCrossing"): [1, 0], ("dr", 0, "SimpleCrossing"): [0, 0]}),
+                  tmp_path / "r.csv")
+    out = tmp_path / "report"
+    assert report_main([str(table), "--out", str(out), "--reps", "20"]) == 0
+    assert (out / "README.md").exists() and not (out / "wandb").exists()
+    ids = []
+    for _ in range(2):
+        done = module("traced_rl.report", str(table), "--out", str(out), "--reps", "20", "--wandb", "offline")
+        assert done.returncode == 0, done.stderr[-3000:]
+        assert done.stdout == f"wrote {out / 'README.md'}\n" and "wandb" not in done.stderr.lower(), done.stderr
+        runs = sorted(p for p in (out / "wandb").glob("*run-*") if p.is_dir())
+        assert len(runs) == 1, runs  # one report, one W&B run
+        ids.append(runs[0].name.rsplit("-", 1)[1])
+        assert (runs[0] / f"run-{ids[-1]}.wandb").exists()
+        assert list((runs[0] / "files" / "media" / "images" / "report").glob("aggregates_10_*.png"))
+    assert ids[0] == ids[1] == (out / "wandb" / RUN_ID_FILE).read_text().strip()
+    assert (out / "wandb" / "latest-run").resolve() == runs[0].resolve()
 
 
 def test_report_bad_inputs(tmp_path, capsys):

@@ -23,8 +23,8 @@ finished, each on a fresh level / terrain seed, so short episodes are over-repre
 
 Everything is checked before the first episode (run dirs, checkpoints, one domain, the
 suite); the output is written at the end, atomically. ``--report DIR`` goes on to write the
-report (:mod:`traced_rl.eval.report`) from it: one command from run dirs to tables, figures
-and the W&B report run.
+report (:mod:`traced_rl.eval.report`) from it: one command from run dirs to tables and
+figures (no W&B run: ``python -m traced_rl.report OUT --out DIR --wandb offline`` adds one).
 """
 
 from __future__ import annotations
@@ -172,7 +172,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
     parser.add_argument("--out", type=Path, required=True, help="results table, .csv or .parquet")
     parser.add_argument("--report", type=Path, default=None, metavar="DIR",
-                        help="then write the report there, as python -m traced_rl.report OUT --out DIR (W&B offline)")
+                        help="then write the report there, as python -m traced_rl.report OUT --out DIR (no W&B run)")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     try:

@@ -14,8 +14,8 @@ from typing import Any
 import numpy as np
 import torch
 
-__all__ = ["ALGO_LABELS", "algo_order", "algo_style", "plot_intervals", "plot_curves", "plot_maze_gallery",
-           "plot_terrain_gallery", "maze_episode_gif", "bipedal_episode_gif"]
+__all__ = ["ALGO_LABELS", "algo_order", "algo_style", "plot_intervals", "interval_figure", "plot_curves",
+           "plot_maze_gallery", "plot_terrain_gallery", "maze_episode_gif", "bipedal_episode_gif"]
 
 #: the paper's names of the algorithms
 ALGO_LABELS = {"traced": "TRACED", "traced_no_atpl": "TRACED−ATPL", "accel_atpl": "ACCEL+ATPL", "accel": "ACCEL",
@@ -57,7 +57,14 @@ def _save(fig, path: Path) -> Path:
 
 def plot_intervals(table: Mapping[str, Mapping[str, tuple[float, float, float]]], path: str | Path, *,
                    metrics: Sequence[str], names: Sequence[str], xlabel: str) -> Path:
-    """rliable's interval plot of ``{algo: {metric: (point, low, high)}}`` (one panel per metric)."""
+    """rliable's interval plot of ``{algo: {metric: (point, low, high)}}`` (one panel per metric),
+    with the x label put under the lowest tick label (:func:`_label_below`)."""
+    return _save(interval_figure(table, metrics=metrics, names=names, xlabel=xlabel), Path(path))
+
+
+def interval_figure(table: Mapping[str, Mapping[str, tuple[float, float, float]]], *, metrics: Sequence[str],
+                    names: Sequence[str], xlabel: str):
+    """The figure :func:`plot_intervals` saves (the caller closes it); its last text is the x label."""
     _plt()  # the Agg backend before rliable imports pyplot
     from matplotlib.ticker import MaxNLocator
     from rliable import plot_utils
@@ -69,7 +76,9 @@ def plot_intervals(table: Mapping[str, Mapping[str, tuple[float, float, float]]]
     fig, axes = plot_utils.plot_interval_estimates(
         {lab: point[a] for lab, a in labels.items()}, {lab: interval[a] for lab, a in labels.items()},
         metric_names=list(names), algorithms=list(labels), colors={lab: algo_style(a)[1] for lab, a in labels.items()},
-        xlabel=xlabel, subfigure_width=3.6, row_height=0.5, xlabel_y_coordinate=-0.9 / (len(algos) + 1) - 0.15)
+        xlabel="", subfigure_width=3.6, row_height=0.5, wspace=0.3)
+    for text in list(fig.texts):  # rliable's x label sits at a fixed height: on short figures, on the tick labels
+        text.remove()
     for i, ax in enumerate(np.ravel(axes)):
         for row, a in enumerate(algos):  # a coloured dot: visible also where the CI has no width (one run)
             ax.plot(point[a][i], row, marker="o", markersize=5, color=algo_style(a)[1], zorder=3)
@@ -83,7 +92,22 @@ def plot_intervals(table: Mapping[str, Mapping[str, tuple[float, float, float]]]
             ax.set_xlim(lo - pad, hi + pad)
             ax.xaxis.set_major_locator(MaxNLocator(2))
             ax.tick_params(axis="x", labelsize=13)
-    return _save(fig, Path(path))
+    _label_below(fig, np.ravel(axes), xlabel, fontsize="xx-large")
+    return fig
+
+
+def _label_below(fig, axes, label: str, *, fontsize: str | float, pad_pt: float = 6.0):
+    """Put ``label`` centred under ``axes``, ``pad_pt`` points below their lowest tick label
+    (measured with the figure's renderer, so it clears the tick labels whatever the figure's
+    height); returns the ``Text``."""
+    fig.draw_without_rendering()  # the tick labels' final texts and places
+    renderer = fig.canvas.get_renderer()
+    boxes = [ax.xaxis.get_tightbbox(renderer) for ax in axes] + [ax.get_window_extent(renderer) for ax in axes]
+    bottom = min(b.y0 for b in boxes if b is not None)  # display pixels
+    left = min(ax.get_window_extent(renderer).x0 for ax in axes)
+    right = max(ax.get_window_extent(renderer).x1 for ax in axes)
+    x, y = fig.transFigure.inverted().transform(((left + right) / 2, bottom - pad_pt * fig.dpi / 72))
+    return fig.text(x, y, label, ha="center", va="top", fontsize=fontsize)
 
 
 def _mean_se(curves: Sequence[Sequence[tuple[int, float]]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -112,11 +136,14 @@ def plot_curves(curves: Mapping[str, Mapping[str, Sequence[Sequence[tuple[int, f
                 markers: bool = False, from_zero: bool = False, suptitle: str | None = None) -> Path:
     """One panel per metric: ``curves[metric][algo]`` is a list of runs' ``[(update, value)]``;
     the line is the mean over runs (after a ``smooth``-update moving average), the band ±1 s.e.
-    ``from_zero``: the y axis starts at 0 (rates)."""
+    ``from_zero``: the y axis starts at 0 (rates). A metric without any point gets no panel;
+    a ``ValueError`` (and no file) when no metric has one."""
     plt = _plt()
     from matplotlib.ticker import MaxNLocator
 
-    names = list(curves)
+    names = [n for n in curves if any(c for runs in curves[n].values() for c in runs)]
+    if not names:
+        raise ValueError(f"no data to plot in {Path(path).name}: none of {list(curves)} has a point")
     ncols = min(ncols, len(names))
     nrows = -(-len(names) // ncols)
     fig, axes = plt.subplots(nrows, ncols, figsize=(4.3 * ncols, 3.2 * nrows), squeeze=False)
@@ -154,6 +181,9 @@ def plot_curves(curves: Mapping[str, Mapping[str, Sequence[Sequence[tuple[int, f
     return _save(fig, Path(path))
 
 
+_GALLERY_PX = 240  # about the pixels a maze gallery panel is saved at (2.2 inches at 110 dpi)
+
+
 def plot_maze_gallery(levels, weights: torch.Tensor, path: str | Path, *, title: str, ncols: int = 4) -> Path:
     """The buffer's top levels (``MazeLevel[k]``), each titled with its replay probability,
     walls and shortest path."""
@@ -167,7 +197,9 @@ def plot_maze_gallery(levels, weights: torch.Tensor, path: str | Path, *, title:
     for i, ax in enumerate(axes.flat):
         ax.axis("off")
         if i < k:
-            ax.imshow(render_level(levels[i], tile=10), interpolation="nearest")
+            image = render_level(levels[i], tile=10)
+            # crisp cells where the picture is blown up; averaged pixels where it is shrunk (big mazes)
+            ax.imshow(image, interpolation="antialiased" if max(image.shape[:2]) > _GALLERY_PX else "nearest")
             sp = int(m["shortest_path_length"][i])
             walls = int(m["num_blocks"][i])
             ax.set_title(f"P={float(weights[i]):.3f}\n{walls} wall{'s' * (walls != 1)}, path {sp}", fontsize=8)

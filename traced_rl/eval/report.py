@@ -18,9 +18,14 @@ writes ``report/README.md`` with:
   ``gallery_<algo>_<N>.png`` (the highest-priority buffer levels) and
   ``episode_<algo>_<env>.gif`` (the agent on held-out levels).
 
-With ``--wandb offline`` (the default) or ``online`` the same tables, aggregates and
-figures go to a new W&B run of ``job_type="report"`` under ``report/wandb``
-(see docs/dashboards.md).
+A figure with nothing to draw (e.g. ``heldout_vs_updates.png`` of runs shorter than
+``eval.interval``, which logged no ``eval/`` metrics) is not written; the README's "Notes"
+section says which and why.
+
+No W&B run by default (``--wandb off``). With ``--wandb offline`` or ``online`` the same
+tables, aggregates and figures go to the report's W&B run (``job_type="report"``, files
+under ``report/wandb``, nothing printed on the console); writing the report again into the
+same folder replaces that run instead of adding one (see docs/dashboards.md).
 """
 
 from __future__ import annotations
@@ -96,7 +101,7 @@ class _Report:
 
 
 def make_report(results: Sequence[str | Path], out: str | Path, *, reps: int = 2000, seed: int = 0,
-                wandb: str = "offline", project: str = "traced-rl", gallery_checkpoints: Sequence[int] | None = None,
+                wandb: str = "off", project: str = "traced-rl", gallery_checkpoints: Sequence[int] | None = None,
                 gif_envs: Sequence[str] | None = None, gif_steps: int | None = None, gif_tries: int = 3,
                 gallery_size: int = 16, note: str | None = None, command: str | None = None) -> Path:
     """Write the report (README.md and figures) to ``out``; returns the README's path."""
@@ -195,15 +200,27 @@ def _curves(runs: dict[str, dict[int, Path | None]], name: str) -> dict[str, lis
     return {a: [read_scalar(d, name) for d in seeds.values() if d is not None] for a, seeds in runs.items()}
 
 
+def _skip_figure(rep: _Report, name: str, why: str) -> None:
+    """A figure with nothing to draw: no file (a stale one of an earlier report in this folder
+    goes) and a note saying why."""
+    (rep.out / name).unlink(missing_ok=True)
+    rep.notes.append(f"`{name}` is not drawn: {why}")
+
+
 def _curve_figure(rep: _Report, runs, key: str, heading: str, text: str, metrics: dict[str, tuple[str, str]],
-                  **plot: object) -> None:
-    """A section with one panel per logged metric (``{name: (title, y label)}``), if any run logged one."""
+                  why_empty: str, **plot: object) -> None:
+    """A section with one panel per metric (``{name: (title, y label)}``) some run logged a
+    value of; none: no figure, and a note with ``why_empty``."""
     curves = {n: _curves(runs, n) for n in metrics}
-    if not any(c for per in curves.values() for c in per.values()):
+    curves = {n: per for n, per in curves.items() if any(c for seeds in per.values() for c in seeds)}
+    if not any(d is not None for seeds in runs.values() for d in seeds.values()):
+        why_empty = "none of the run dirs was found"
+    if not curves:
+        _skip_figure(rep, f"{key}.png", why_empty)
         return
     rep.add(f"## {heading}", "", text, "")
-    rep.figure(key, figures.plot_curves(curves, rep.out / f"{key}.png", titles={n: t for n, (t, _) in metrics.items()},
-                                        ylabels={n: y for n, (_, y) in metrics.items()}, **plot), heading)
+    rep.figure(key, figures.plot_curves(curves, rep.out / f"{key}.png", titles={n: metrics[n][0] for n in curves},
+                                        ylabels={n: metrics[n][1] for n in curves}, **plot), heading)
 
 
 def _training_curves(rep: _Report, runs: dict[str, dict[int, Path | None]], domain: Domain) -> None:
@@ -215,13 +232,27 @@ def _training_curves(rep: _Report, runs: dict[str, dict[int, Path | None]], doma
         evals["eval/mean/mean_return"] = ("held-out mean return (suite mean)", "return")
     _curve_figure(rep, runs, "heldout_vs_updates", "Held-out solved rate during training",
                   "Logged by the recipe every `eval.interval` updates (`eval.episodes` episodes per env); mean ± s.e. "
-                  "over seeds.", evals, markers=True, from_zero=domain.name == "maze")
+                  "over seeds.", evals,
+                  "no `eval/` metrics in the runs' metrics: runs shorter than `eval.interval` updates (or with "
+                  "`eval.interval=0`) log none", markers=True, from_zero=domain.name == "maze")
+    bufferless = [figures.algo_style(a)[0] for a in runs if not _keeps_buffer(a)]
     _curve_figure(rep, runs, "complexity", "Emergent complexity",
                   "Level metrics of the buffer weighted by replay probability, per update (25-update moving average); "
                   "mean ± s.e. over seeds. DR keeps no buffer.", _COMPLEXITY[domain.name],
+                  "no `level_buffer/weighted_*` metrics in the runs' metrics" + (
+                      f": {' and '.join(bufferless)} keep{'s' * (len(bufferless) == 1)} no level buffer"
+                      if len(bufferless) == len(runs) else ""),
                   ncols=4 if domain.name == "bipedal" else 2, smooth=25)
     if domain.name == "bipedal":
         _band_table(rep, runs)
+
+
+def _keeps_buffer(algo: str) -> bool:
+    """Whether the algorithm keeps a level buffer (DR does not); unknown names: assumed to."""
+    from traced_rl.train.common import ALGORITHMS
+
+    spec = ALGORITHMS.get(algo)
+    return spec is None or bool(spec.buffer)
 
 
 def _band_table(rep: _Report, runs: dict[str, dict[int, Path | None]]) -> None:
@@ -260,6 +291,10 @@ def _galleries(rep: _Report, runs, domain: Domain, rows, checkpoints: Sequence[i
                 continue
             top = top_buffer_levels(run, ckpt, n)
             if top is None:
+                label = figures.algo_style(algo)[0]
+                _skip_figure(rep, f"gallery_{algo}_{ckpt}.png", f"{label} keeps no level buffer" if not
+                             _keeps_buffer(algo) else f"{label} seed {seed} has no level with replay weight in its "
+                             f"buffer at {ckpt} updates")
                 continue
             title = f"{figures.algo_style(algo)[0]} seed {seed}, {ckpt} updates: top {len(top[1])} buffer levels"
             plot = figures.plot_maze_gallery if domain.name == "maze" else figures.plot_terrain_gallery
@@ -323,8 +358,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="report folder (README.md and figures)")
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples (default 2000)")
     parser.add_argument("--seed", type=int, default=0, help="bootstrap seed (default 0)")
-    parser.add_argument("--wandb", choices=("off", "offline", "online"), default="offline",
-                        help="log the report to a new W&B run (default offline, under OUT/wandb)")
+    parser.add_argument("--wandb", choices=("off", "offline", "online"), default="off",
+                        help="also log the report to its W&B run: offline (files under OUT/wandb, for wandb "
+                             "sync) or online; a report written again into OUT replaces that run (default off)")
     parser.add_argument("--project", default="traced-rl", help="W&B project (default traced-rl)")
     parser.add_argument("--gallery-checkpoints", type=int, nargs="+", default=None, metavar="N",
                         help="PPO updates of the buffer galleries (default: the latest evaluated)")

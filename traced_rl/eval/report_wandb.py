@@ -1,7 +1,16 @@
-"""The report on W&B: a new run (``job_type="report"``) with the report's tables, aggregates and figures.
+"""The report on W&B: one run (``job_type="report"``) with the report's tables, aggregates and figures.
 
-Offline by default (``mode="offline"``, files under ``<report>/wandb``, ``wandb sync`` uploads
-them later). What goes where (docs/dashboards.md):
+Opt-in: ``python -m traced_rl.report ... --wandb offline`` (files under ``<report>/wandb``,
+``wandb sync`` uploads them later) or ``--wandb online``; the default ``--wandb off`` logs
+nothing. W&B prints nothing on the console (``wandb.Settings(silent=True)``).
+
+One report folder, one W&B run: the run's id is kept in ``<report>/wandb/report_run_id.txt``,
+and a report written again into the same folder first deletes the local files of the
+previous run with that id (``<report>/wandb/offline-run-*-<id>``, ``run-*-<id>``), then
+logs under the same id with ``resume="allow"``: online, the same W&B run is updated; offline,
+one run directory is left, and ``wandb sync`` of it replaces the run synced before.
+
+What goes where (docs/dashboards.md):
 
 * summary ``aggregate/<N>/<algo>/<metric>`` (+ ``_ci_low`` / ``_ci_high``) and
   ``probability_of_improvement/<N>/<a>_vs_<b>``;
@@ -12,20 +21,57 @@ them later). What goes where (docs/dashboards.md):
 
 from __future__ import annotations
 
+import re
+import secrets
+import shutil
 import warnings
+from pathlib import Path
 from typing import Any
 
-__all__ = ["log_report"]
+__all__ = ["RUN_ID_FILE", "log_report", "report_run_id"]
+
+#: the file under ``<report>/wandb`` that holds the report's W&B run id
+RUN_ID_FILE = "report_run_id.txt"
+_ID = re.compile(r"^[a-z0-9]{8,32}$")
+
+
+def report_run_id(wandb_dir: Path) -> str:
+    """The W&B run id of the report whose W&B folder is ``wandb_dir``: the one saved there,
+    or a new random one (saved)."""
+    path = wandb_dir / RUN_ID_FILE
+    if path.is_file():
+        saved = path.read_text().strip()
+        if _ID.match(saved):
+            return saved
+    run_id = secrets.token_hex(6)
+    wandb_dir.mkdir(parents=True, exist_ok=True)
+    path.write_text(run_id + "\n")
+    return run_id
+
+
+def _forget_previous_run(wandb_dir: Path, run_id: str) -> None:
+    """Delete the local files of earlier runs with ``run_id`` (and a ``latest-run`` link to them)."""
+    for old in wandb_dir.iterdir():
+        if old.is_dir() and not old.is_symlink() and re.fullmatch(rf"(offline-)?run-\d{{8}}_\d{{6}}-{run_id}", old.name):
+            shutil.rmtree(old)
+    latest = wandb_dir / "latest-run"
+    if latest.is_symlink() and not latest.exists():
+        latest.unlink()
 
 
 def log_report(report: Any, *, mode: str, project: str, config: dict) -> str | None:
-    """Log a finished report (``traced_rl.eval.report._Report``) to a new W&B run; returns
-    its directory, or ``None`` with a warning when W&B cannot start (the report stays)."""
+    """Log a finished report (``traced_rl.eval.report._Report``) to its W&B run, replacing
+    the run an earlier report in the same folder logged; returns the run's directory, or
+    ``None`` with a warning when W&B cannot start (the report stays)."""
+    wandb_dir = Path(report.out) / "wandb"
     try:
         import wandb
 
+        run_id = report_run_id(wandb_dir)
+        _forget_previous_run(wandb_dir, run_id)
         run = wandb.init(project=project, job_type="report", dir=str(report.out), mode=mode, config=config,
-                         name=f"report-{report.out.resolve().name}", reinit=True)
+                         name=f"report-{Path(report.out).resolve().name}", id=run_id, resume="allow",
+                         reinit="create_new", settings=wandb.Settings(silent=True))
     except Exception as err:  # noqa: BLE001 - a report without W&B is still a report
         warnings.warn(f"W&B could not start ({err!r}); the report is only on disk", stacklevel=2)
         return None

@@ -5,6 +5,14 @@ Everything is drawn with numpy on the cell grid and then blown up to pixels, so 
 grey with thin grid lines, the goal green, the agent a red triangle pointing where
 it faces, and (optionally) the agent's egocentric ``view_size`` square tinted yellow.
 
+Marker size: the goal fills a square and the agent's triangle most of it; the square is
+one cell, or :data:`MARKER_FRACTION` of the picture's longer side where that is more, so
+that on a big maze (PerfectMazeLarge, 51x51: 2 cells; PerfectMazeXL, 101x101: 4 cells)
+the markers are not specks: they are the same share of the picture, whatever its size,
+once a maze has more than 25 cells a side. A marker wider than a cell is centred on
+its cell (shifted inwards at the picture's edges, still covering the cell) and drawn over
+the walls and tints around it.
+
 Files go through ``imageio``; titled grids through ``matplotlib``. Both belong to the
 ``viz`` extra (``pip install -e ".[viz]"``, also in ``dev``) and are imported lazily, so
 this module imports without them.
@@ -51,6 +59,8 @@ AGENT_RGB = np.array([220, 30, 30], dtype=np.float32)
 VIEW_RGB = np.array([255, 215, 40], dtype=np.float32)
 VIEW_ALPHA = 0.35
 GRID_LINE_SHADE = 0.82  # grid-line pixels are their tile's colour times this
+#: the goal / agent marker's side is at least this fraction of the picture's longer side
+MARKER_FRACTION = 1 / 25
 
 
 _EXTRA_HINT = "install the 'viz' extra: pip install -e \".[viz]\" (or the 'dev' extra)"
@@ -96,6 +106,20 @@ def _triangle_coverage(tile: int, direction: int, supersample: int = 4) -> np.nd
     return cover
 
 
+def marker_size(height: int, width: int, tile: int) -> int:
+    """Side in pixels of the square the goal fills (and the agent's triangle is drawn in) on
+    a ``height x width``-cell maze drawn with ``tile``-pixel cells: one cell, or
+    :data:`MARKER_FRACTION` of the picture's longer side where that is more."""
+    return max(tile, round(MARKER_FRACTION * max(height, width) * tile))
+
+
+def _marker_start(cell: int, tile: int, size: int, limit: int) -> int:
+    """First pixel (row or column) of a ``size``-pixel marker centred on ``cell``, shifted to
+    lie inside ``[0, limit)``; ``cell * tile`` for a one-cell marker."""
+    start = (2 * cell + 1) * tile // 2 - size // 2 if size > tile else cell * tile
+    return min(max(start, 0), max(limit - size, 0))
+
+
 def view_cells(agent_pos: Sequence[int], agent_dir: int, view_size: int) -> np.ndarray:
     """World cells ``(x, y)`` of the agent's egocentric view, ``int64[V * V, 2]``.
 
@@ -131,6 +155,9 @@ def render_level(
         agent_pos: ``(x, y)`` to draw the agent at; default the level's start cell.
         agent_dir: direction 0..3 to draw the agent facing; default the level's start direction.
         view_size: if given, tint the ``V x V`` cells the agent sees (in-grid ones only).
+
+    On mazes of more than 25 cells a side the goal and the agent are drawn larger than a cell
+    (:func:`marker_size`, module docstring).
     """
     if level.batch_dims != 0:
         raise ValueError(
@@ -144,8 +171,10 @@ def render_level(
     adir = int(level.agent_dir if agent_dir is None else torch.as_tensor(agent_dir).reshape(()))
     gx, gy = _as_xy(level.goal_pos)
 
+    size = marker_size(h, w, tile)
     cells = np.where(walls[..., None], WALL_RGB, EMPTY_RGB)  # [H, W, 3] float
-    cells[gy, gx] = GOAL_RGB
+    if size == tile:
+        cells[gy, gx] = GOAL_RGB
     img = np.repeat(np.repeat(cells, tile, axis=0), tile, axis=1)  # [H*t, W*t, 3]
 
     if tile >= 4:  # grid lines on each tile's top/left edge, plus the picture's far edges
@@ -162,9 +191,13 @@ def render_level(
         pix = np.repeat(np.repeat(mask, tile, axis=0), tile, axis=1)
         img[pix] = (1.0 - VIEW_ALPHA) * img[pix] + VIEW_ALPHA * VIEW_RGB
 
+    if size > tile:  # a big maze: the goal square goes over the cells around it
+        y0, x0 = _marker_start(gy, tile, size, img.shape[0]), _marker_start(gx, tile, size, img.shape[1])
+        img[y0 : y0 + size, x0 : x0 + size] = GOAL_RGB
     if 0 <= ax < w and 0 <= ay < h:  # the triangle goes on top of every tint
-        block = img[ay * tile : (ay + 1) * tile, ax * tile : (ax + 1) * tile]
-        cover = _triangle_coverage(tile, adir % 4)[..., None]
+        y0, x0 = _marker_start(ay, tile, size, img.shape[0]), _marker_start(ax, tile, size, img.shape[1])
+        block = img[y0 : y0 + size, x0 : x0 + size]
+        cover = _triangle_coverage(size, adir % 4)[: block.shape[0], : block.shape[1], None]
         block[:] = (1.0 - cover) * block + cover * AGENT_RGB
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
