@@ -4,11 +4,16 @@ Starts ``recipes/traced_maze.py`` (TRACED, with its transition-model worker proc
 small config so that cycles are short, samples the resident set size of the main process
 and of each child (``/proc``, Linux) every ``--interval`` seconds, and stops the run with
 SIGTERM after ``--cycles`` curriculum cycles (read from its CSV log) or ``--seconds``. Prints
-the samples and, per process, the RSS slope over the second half of the run (MB per 100
-cycles) next to the sampling noise, and draws ``--figure``.
+the samples and, per process, the RSS slope (MB per 100 cycles, least squares) over the first
+and over the second half of the samples, each next to its noise (the sd of the fit's
+residuals): warm-up growth that saturates shows in the first half only. A sample taken while
+a process works on a large batch sits above its baseline (the worker's padded transition-model
+batches: tens of MB for a moment), so the second half is also fitted on its floor, the lowest
+sample of every ``--floor-window`` samples: a leak raises the floor, a transient peak does not.
+``--samples`` saves the samples as CSV, ``--figure`` draws them.
 
-    python benchmarks/memory_soak.py --cycles 600                       # reference preset (default)
-    python benchmarks/memory_soak.py --cycles 600 preset=paper          # any recipe override
+    python benchmarks/memory_soak.py --cycles 2000                      # reference preset (default)
+    python benchmarks/memory_soak.py --cycles 2000 preset=paper         # any recipe override
 """
 
 from __future__ import annotations
@@ -68,12 +73,23 @@ def cycles_so_far(run_dir: Path) -> int:
     return int(rows[-1][1]) if rows else 0
 
 
+def fit(pts: list[tuple[int, float]]) -> tuple[float, float] | None:
+    """Least-squares slope (MB per cycle) of ``(cycles, MB)`` points and the sd of its residuals."""
+    if len(pts) < 3:
+        return None
+    x, y = np.array(pts, dtype=float).T
+    slope, icept = np.polyfit(x, y, 1)
+    return float(slope), float(np.std(y - (slope * x + icept)))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--cycles", type=int, default=600)
     parser.add_argument("--seconds", type=float, default=1800)
     parser.add_argument("--interval", type=float, default=10.0)
     parser.add_argument("--figure", type=Path, default=None)
+    parser.add_argument("--samples", type=Path, default=None, help="write the samples here (CSV)")
+    parser.add_argument("--floor-window", type=int, default=6, help="samples per floor point (6: one a minute)")
     parser.add_argument("overrides", nargs="*")
     args = parser.parse_args()
     run_dir = Path(tempfile.mkdtemp(prefix="memory_soak_"))
@@ -100,19 +116,30 @@ def main() -> None:
             os.kill(proc.pid, signal.SIGTERM)
             proc.wait(timeout=120)
     names = sorted({k for _, _, row in samples for k in row})
-    half = samples[len(samples) // 2:]
-    print(f"\nsecond half: {half[0][1]}..{half[-1][1]} cycles")
-    print("| process | RSS first | RSS last | slope, 2nd half (MB / 100 cycles) | noise (sd of residuals, MB) |")
-    print("|---|---:|---:|---:|---:|")
+    if args.samples is not None:
+        args.samples.parent.mkdir(parents=True, exist_ok=True)
+        with open(args.samples, "w") as out:
+            out.write(",".join(["seconds", "cycles", *names]) + "\n")
+            for t, c, row in samples:
+                out.write(",".join([f"{t:.1f}", str(c), *(f"{row.get(n, float('nan')):.2f}" for n in names)]) + "\n")
+    mid = len(samples) // 2
+    halves = samples[:mid], samples[mid:]
+    print(f"\nfirst half: {halves[0][0][1]}..{halves[0][-1][1]} cycles, "
+          f"second half: {halves[1][0][1]}..{halves[1][-1][1]} cycles")
+    print("| process | RSS first | RSS last | slope, 1st half | slope, 2nd half | slope of the floor, 2nd half |")
+    print("|---|---:|---:|---:|---:|---:|")
     for name in names:
-        pts = [(c, row[name]) for _, c, row in half if name in row and np.isfinite(row[name])]
-        if len(pts) < 3:
+        pts = [[(c, row[name]) for _, c, row in half if name in row and np.isfinite(row[name])] for half in halves]
+        w = max(1, args.floor_window)
+        floor = [min(pts[1][i:i + w], key=lambda p: p[1]) for i in range(0, len(pts[1]), w)]
+        fits = [fit(pts[0]), fit(pts[1]), fit(floor)]
+        if fits[1] is None:
             continue
-        x, y = np.array(pts, dtype=float).T
-        slope, icept = np.polyfit(x, y, 1)
-        noise = float(np.std(y - (slope * x + icept)))
         first = next(row[name] for _, _, row in samples if name in row)
-        print(f"| {name} | {first:.1f} | {y[-1]:.1f} | {slope * 100:+.2f} | {noise:.2f} |")
+        last = next(row[name] for _, _, row in reversed(samples) if name in row)
+        cells = [f"{f[0] * 100:+.2f} ± {f[1]:.2f}" if f is not None else "–" for f in fits]
+        print(f"| {name} | {first:.1f} | {last:.1f} | {' | '.join(cells)} |")
+    print("(slopes in MB / 100 cycles ± the sd of the fit's residuals in MB)")
     if args.figure is not None:
         import matplotlib
 

@@ -156,6 +156,22 @@ def test_dedup_updates_the_buffered_level():
     assert no_dedup.insert_batch(lv[1:2], torch.tensor([5.0])).tolist() == [3]
 
 
+def test_dedup_index_stays_bounded_by_the_capacity():
+    """Issue 13: the fingerprint -> slots index kept an empty set for every level that ever
+    left the buffer (it grew by every insertion of a long run)."""
+    buf = LevelBuffer(capacity=4, preset="reference", seed=0)
+    for k in range(50):
+        lv = levels(4, seed=k + 1)
+        buf.insert_batch(lv, torch.arange(4, dtype=torch.float32) + 10.0 * (k + 1))
+        parents = torch.arange(2)
+        buf.replace_batch(parents, levels(2, seed=1000 + k), torch.tensor([1e4 + k, 1e4 + k]))
+    assert buf.counters["inserted"] + buf.counters["replaced"] > 4 * 20
+    held = {slot for slots in buf._slots_by_hash.values() for slot in slots}
+    assert len(buf._slots_by_hash) <= buf.capacity and all(buf._slots_by_hash.values())
+    assert held == set(buf.sampler.valid.nonzero().squeeze(-1).tolist())
+    assert all(int(buf._hash[s]) in buf._slots_by_hash for s in held)
+
+
 def test_children_replace_parents():
     buf = buffer([1.0, 2.0, 3.0])
     old_ids = buf.level_ids(torch.tensor([0, 2]))

@@ -15,6 +15,22 @@ def test_csv_logger_writes_one_file_per_metric(tmp_path):
     assert rows == ["3,0.5", "4,0.25"]
 
 
+def test_csv_logger_keeps_no_history_in_memory(tmp_path):
+    """Issue 13: TorchRL's CSV experiment appended every scalar to a list (the main process
+    grew ~0.4 MB per 100 cycles); ours only writes the files."""
+    logger = make_logger("csv", tmp_path)
+    for step in range(1000):
+        for name in ("a/x", "a/y", "b"):
+            logger.log_scalar(name, step * 0.5, step=step)
+    logger.log_scalar("c", 1.0)  # step=None: numbered per name, as TorchRL's
+    logger.log_scalar("c", 2.0)
+    assert all(len(v) == 0 for v in logger.experiment.scalars.values())
+    scalars = tmp_path / "metrics" / "scalars"
+    rows = (scalars / "a" / "y.csv").read_text().split()
+    assert len(rows) == 1000 and rows[0] == "0,0.0" and rows[-1] == "999,499.5"
+    assert (scalars / "c.csv").read_text().split() == ["0,1.0", "1,2.0"]
+
+
 def test_wandb_runs_offline_without_network(tmp_path, monkeypatch):
     monkeypatch.setenv("WANDB_SILENT", "true")
     logger = make_logger("wandb", tmp_path / "run", config={"algo": "traced"})
@@ -40,7 +56,7 @@ def test_wandb_failure_falls_back_to_csv_with_a_warning(tmp_path, monkeypatch):
     monkeypatch.setattr(loggers, "WandbLogger", Broken)
     with pytest.warns(UserWarning, match="W&B could not start.*no wandb today"):
         logger = make_logger("wandb", tmp_path)
-    assert type(logger).__name__ == "CSVLogger"
+    assert isinstance(logger, loggers.CSVLogger)
     logger.log_scalar("train/kl_approx", 0.01, step=1)
     assert (tmp_path / "metrics" / "scalars" / "train" / "kl_approx.csv").exists()
 

@@ -255,6 +255,8 @@ class LevelBuffer:
                 held = self._slots_by_hash.get(old)
                 if held is not None:
                     held.discard(slot)
+                    if not held:  # only fingerprints of buffered levels stay (bounded by capacity)
+                        del self._slots_by_hash[old]
                 self._slots_by_hash.setdefault(new, set()).add(slot)
         self._hash[slot_t] = hashes[row_t]
 

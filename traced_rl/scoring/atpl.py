@@ -274,6 +274,34 @@ class _EpisodeSlices:
         self.enc_bounds = [0, *end.tolist()]
 
 
+def _bucket(n: int, per_octave: int = 4) -> int:
+    """``n`` rounded up to a bucketed size: exact up to ``2 * per_octave``, then
+    ``per_octave`` sizes per octave (4: 10, 12, 14, 16, 20, 24, ...; 2: 6, 8, 12, 16, 24, ...),
+    so at most 25% (4) or 50% (2) padding.
+
+    The model's CPU kernels (oneDNN convolutions, deconvolutions and LSTMs) are created and
+    cached per input shape, in oneDNN's primitive cache (``ONEDNN_PRIMITIVE_CACHE_CAPACITY``,
+    1024 entries) and torch's (``LRU_CACHE_CAPACITY``, 1024), and an entry holds 150-330 KiB
+    (measured, torch 2.13). Every batch has other episode counts and lengths, so without
+    padding nearly every job added entries: the transition-model worker grew by ~30 MB per
+    1000 jobs with ``train_steps="batch"`` (issue 13, on recorded jobs of the maze soak; flat
+    with ``torch.backends.mkldnn`` off). Bucketed, a run meets a bounded set of shapes, which
+    the caches keep (and hit: the model's work takes about half the time)."""
+    if per_octave not in (1, 2, 4, 8):
+        raise ValueError(f"per_octave must be 1, 2, 4 or 8, got {per_octave}")
+    step = 1 << max(0, (n - 1).bit_length() - per_octave.bit_length())
+    return -(-n // step) * step
+
+
+def _pad_rows(x: torch.Tensor) -> torch.Tensor:
+    """``x`` with zero rows appended up to ``_bucket(len(x))`` rows. Callers drop what the
+    extra rows give: in a batch of observations rows are independent, and in an LSTM's
+    time dimension the extra steps come after the real ones."""
+    n = x.shape[0]
+    extra = _bucket(n) - n
+    return x if extra == 0 else torch.cat([x, x.new_zeros(extra, *x.shape[1:])])
+
+
 TRAIN_STEPS = ("batch", "episode")
 
 
@@ -318,30 +346,38 @@ class TransitionTrainer:
         """Per-transition loss of all episodes in one pass, ``float[M]``, differentiable."""
         if tr.step.numel() == 0:
             return inputs.obs.new_zeros(0)
+        m = tr.step.numel()
         with self._autocast(inputs.obs.device):
+            # every model input is padded to a bucketed size (_bucket): see _pad_rows
             if inputs.distinct is None:
-                emb = self.model.encode(inputs.obs[tr.step])
+                emb = self.model.encode(_pad_rows(inputs.obs[tr.step]))[:m]
             else:
-                emb = self.model.encode(inputs.distinct)[inputs.inverse[tr.step]]
+                emb = self.model.encode(_pad_rows(inputs.distinct))[inputs.inverse[tr.step]]
             feat = torch.cat([emb, inputs.action[tr.step]], -1)  # [M, D]
-            padded = feat.new_zeros(tr.num_episodes, int(tr.lengths.max()), feat.shape[-1])
+            # the LSTM's shape has two free dims (episodes, steps): powers of two keep the
+            # pairs few (44 in 1168 jobs of the maze soak, 209 with 4 sizes per octave)
+            padded = feat.new_zeros(_bucket(tr.num_episodes, 1), _bucket(int(tr.lengths.max()), 1), feat.shape[-1])
             padded[tr.episode, tr.position] = feat
-            # padding sits after each episode's end and the LSTM is causal, so the padded run
-            # gives the packed result at every real step; its backward is ~7x faster on CPU
+            # padding sits after each episode's end (and in extra all-zero episodes) and the
+            # LSTM is causal, so the padded run gives the packed result at every real step;
+            # its backward is ~7x faster on CPU
             out, _ = self.model.rnn(padded)
-            pred = self.model.decode(out[tr.episode, tr.position])  # [M, *obs_shape]
+            pred = self.model.decode(_pad_rows(out[tr.episode, tr.position]))[:m]  # [M, *obs_shape]
             return self._errors(pred, inputs.obs[tr.step + 1])
 
     def _episode_loss(self, s: _EpisodeSlices, e: int) -> torch.Tensor:
         """Mean loss of packed episode ``e`` alone (a 0-dim tensor), differentiable."""
         a, b = s.bounds[e], s.bounds[e + 1]
         with self._autocast(s.target.device):
-            emb = self.model.encode(s.enc_in[s.enc_bounds[e]:s.enc_bounds[e + 1]])
+            enc_in = s.enc_in[s.enc_bounds[e]:s.enc_bounds[e + 1]]
+            emb = self.model.encode(_pad_rows(enc_in))[:enc_in.shape[0]]
             if s.local is not None:
                 emb = emb[s.local[a:b]]
             feat = torch.cat([emb, s.action[a:b]], -1)  # [L, D]
-            out, _ = self.model.rnn(feat.unsqueeze(0))  # one sequence, zero initial state
-            return self._errors(self.model.decode(out[0]), s.target[a:b]).mean()
+            # one sequence, zero initial state; padded after its end (causal: the real steps
+            # are unchanged) to a bucketed length, as in transition_losses
+            out, _ = self.model.rnn(_pad_rows(feat).unsqueeze(0))
+            return self._errors(self.model.decode(out[0])[:b - a], s.target[a:b]).mean()
 
     # ------------------------------------------------------------------ jobs
     def run(self, job: Job, scores_ready: Future) -> None:

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import functools
 import warnings
+from collections import Counter
 from pathlib import Path
 
-__all__ = ["make_logger", "NullLogger", "WandbCSVLogger", "log_top_levels"]
+__all__ = ["make_logger", "csv_logger", "NullLogger", "WandbCSVLogger", "log_top_levels"]
 
 
 class NullLogger:
@@ -31,6 +33,48 @@ class WandbCSVLogger:
         self.csv.log_scalar(name, value, step=step)
 
 
+@functools.cache
+def _csv_logger_class() -> type:
+    """TorchRL's ``CSVLogger`` whose experiment keeps no history of the scalars in memory.
+
+    TorchRL's ``CSVExperiment.add_scalar`` writes each value to its file and also appends
+    ``(step, value)`` to ``experiment.scalars[name]``, which only the logger's own checkpoint
+    state reads (our checkpoints do not save the logger; a resumed run appends to the files).
+    At ~44 metrics a cycle that list grew the main process by ~0.4 MB per 100 cycles, without
+    bound (issue 13, measured with tracemalloc). Here ``scalars`` stays empty; a per-name
+    count keeps ``step=None`` numbering as TorchRL's.
+    """
+    from torchrl.record.loggers import CSVLogger
+    from torchrl.record.loggers.csv import CSVExperiment
+
+    class _Experiment(CSVExperiment):
+        def __init__(self, *args, **kwargs) -> None:
+            super().__init__(*args, **kwargs)
+            self._counts: Counter[str] = Counter()
+
+        def add_scalar(self, name: str, value: float, global_step: int | None = None) -> None:
+            if global_step is None:
+                global_step = self._counts[name]
+            super().add_scalar(name, value, global_step=global_step)
+            self._counts[name] += 1
+            self.scalars[name].clear()  # written to the file; nothing stays in memory
+
+    class BoundedCSVLogger(CSVLogger):
+        """TorchRL's ``CSVLogger`` (same files), without the in-memory copy of every scalar."""
+
+        def _create_experiment(self) -> CSVExperiment:
+            return _Experiment(str(Path(self.log_dir) / self.exp_name), video_format=self.video_format,
+                               video_fps=self.video_fps)
+
+    return BoundedCSVLogger
+
+
+def csv_logger(run_dir: str | Path):
+    """The CSV logger of a run: ``run_dir/metrics/scalars/<name>.csv``, one ``step,value`` line
+    per call; memory stays flat however long the run (see :func:`_csv_logger_class`)."""
+    return _csv_logger_class()(exp_name="metrics", log_dir=str(run_dir))
+
+
 def make_logger(backend: str, run_dir: str | Path, *, mode: str = "offline", project: str = "traced-rl",
                 config: dict | None = None):
     """A TorchRL logger with ``log_scalar(name, value, step)``.
@@ -44,8 +88,6 @@ def make_logger(backend: str, run_dir: str | Path, *, mode: str = "offline", pro
         return NullLogger()
     if backend not in ("wandb", "csv"):
         raise ValueError(f"logger.backend must be 'wandb', 'csv' or 'none', got {backend!r}")
-    from torchrl.record.loggers import CSVLogger
-
     if backend == "wandb":
         if mode not in ("offline", "online"):
             raise ValueError(f"logger.mode must be 'offline' or 'online', got {mode!r}")
@@ -55,10 +97,10 @@ def make_logger(backend: str, run_dir: str | Path, *, mode: str = "offline", pro
             # log_env_packages=False: no pip freeze in every run's config
             wandb_logger = WandbLogger(exp_name=run_dir.name, save_dir=str(run_dir), project=project,
                                        offline=mode == "offline", config=config or {}, log_env_packages=False)
-            return WandbCSVLogger(wandb_logger, CSVLogger(exp_name="metrics", log_dir=str(run_dir)))
+            return WandbCSVLogger(wandb_logger, csv_logger(run_dir))
         except Exception as err:  # noqa: BLE001 - any start-up failure falls back to CSV
             warnings.warn(f"W&B could not start ({err!r}); logging to CSV in {run_dir}", stacklevel=2)
-    return CSVLogger(exp_name="metrics", log_dir=str(run_dir))
+    return csv_logger(run_dir)
 
 
 def log_top_levels(buffer, path: str | Path, logger=None, step: int | None = None, n: int = 16) -> Path | None:
