@@ -38,6 +38,7 @@ import time
 import torch
 from torch import nn
 
+from traced_rl.precision import bf16_supported
 from traced_rl.envs.maze import ClutterGenerator, MazeEditor, MazeEnv
 from traced_rl.scoring import (
     Episodes,
@@ -236,7 +237,8 @@ def main() -> None:
 
     # 1) the parts, one [N, T] batch each
     pvl = PositiveValueLoss()
-    parts = {"float32": atpl(), "bfloat16 autocast": atpl(autocast_dtype=torch.bfloat16)}
+    bf16 = bf16_supported("cpu")  # without native bfloat16 its rows are left out (traced_rl.precision)
+    parts = {"float32": atpl(), **({"bfloat16 autocast": atpl(autocast_dtype=torch.bfloat16)} if bf16 else {})}
     times: dict[str, list[float]] = {}
     for r in range(args.repeats + 1):  # round 0 warms up
         batch, t_roll = rollout(env, agent, args.steps)
@@ -257,9 +259,10 @@ def main() -> None:
         "TRACED, float32, inline": lambda: RegretScore("pvl", atpl(), alpha=1.0),
         "TRACED, float32, thread": lambda: RegretScore("pvl", atpl(background="thread"), alpha=1.0),
         "TRACED, float32, process": lambda: RegretScore("pvl", atpl(background="process"), alpha=1.0),
-        "TRACED, bfloat16, process": lambda: RegretScore(
-            "pvl", atpl(background="process", autocast_dtype=torch.bfloat16), alpha=1.0),
     }
+    if bf16:
+        variants["TRACED, bfloat16, process"] = lambda: RegretScore(
+            "pvl", atpl(background="process", autocast_dtype=torch.bfloat16), alpha=1.0)
     scores = {name: make() for name, make in variants.items()}
     per_cycle: dict[str, list[float]] = {name: [] for name in variants}
     # blocks of 4 updates per variant (steady state: background training overlaps the next

@@ -10,6 +10,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from traced_rl.precision import bf16_supported
 from traced_rl.scoring import (
     ImageTransitionModel,
     RegretScore,
@@ -135,6 +136,7 @@ def test_one_step_per_episode_and_none_without_training():
     assert optimizer_steps(per_batch) == {2}
 
 
+@pytest.mark.skipif(not bf16_supported("cpu"), reason="this CPU has no native bfloat16 (AVX-512 BF16 / AMX)")
 def test_episode_mode_with_bfloat16_autocast():
     torch.manual_seed(3)
     model = VectorTransitionModel(3, 2)
@@ -248,3 +250,13 @@ def test_per_level_last_keeps_maxima_and_counts():
 def test_level_score_argument_is_validated():
     with pytest.raises(ValueError, match="level_score must be one of"):
         RegretScore("pvl", alpha=0.0, level_score="first")
+
+
+def test_bfloat16_is_refused_where_the_cpu_cannot_run_it(monkeypatch):
+    import traced_rl.precision as precision
+    monkeypatch.setattr(precision.torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False)
+    with pytest.raises(ValueError, match="TransitionPredictionLoss: bfloat16 was asked for, but this CPU has neither"):
+        TransitionPredictionLoss(VectorTransitionModel(3, 2), obs_key="obs", autocast_dtype=torch.bfloat16)
+    with pytest.raises(ValueError, match="autocast dtype must be torch.bfloat16 or None"):
+        TransitionPredictionLoss(VectorTransitionModel(3, 2), obs_key="obs", autocast_dtype=torch.float16)
+    TransitionPredictionLoss(VectorTransitionModel(3, 2), obs_key="obs")  # float32 always works

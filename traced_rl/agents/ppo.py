@@ -28,6 +28,8 @@ from torchrl.modules import GRUModule, LSTMModule, set_recurrent_mode
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
+from traced_rl.shapes import padded_index
+
 __all__ = ["PPOConfig", "PPO", "BIPEDAL_PPO", "explained_variance"]
 
 _VALUE_LOSSES = ("l2", "smooth_l1")
@@ -185,7 +187,12 @@ class PPO:
         ends = batch.get(("next", "done")).squeeze(-1).clone()  # [N, T]
         ends[:, -1] = True
         if ends.any():
-            next_value[ends] = self.critic(batch.get("next")[ends].clone())[value_key]
+            rows = batch.get("next")[ends]
+            # the number of ends changes from batch to batch: padded to a bucketed count, so the
+            # critic's conv / LSTM kernels are built for a bounded set of shapes (traced_rl.shapes:
+            # unpadded, the main process grew ~0.3 MB per 100 cycles, issue 13)
+            k = rows.shape[0]
+            next_value[ends] = self.critic(rows[padded_index(k, device=rows.device)])[value_key][:k]
         batch.set(value_key, value)
         batch.set(("next", value_key), next_value)
         self._gae_on_values(batch)

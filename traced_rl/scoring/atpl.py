@@ -51,6 +51,8 @@ from traced_rl.scoring.episodes import (
     per_level_mean,
 )
 from traced_rl.scoring.worker import ProcessWorker
+from traced_rl.precision import check_autocast
+from traced_rl.shapes import bucket, pad_rows
 
 __all__ = ["ImageTransitionModel", "VectorTransitionModel", "TransitionPredictionLoss", "TransitionTrainer",
            "Transitions", "Job", "TRAIN_STEPS"]
@@ -274,34 +276,6 @@ class _EpisodeSlices:
         self.enc_bounds = [0, *end.tolist()]
 
 
-def _bucket(n: int, per_octave: int = 4) -> int:
-    """``n`` rounded up to a bucketed size: exact up to ``2 * per_octave``, then
-    ``per_octave`` sizes per octave (4: 10, 12, 14, 16, 20, 24, ...; 2: 6, 8, 12, 16, 24, ...),
-    so at most 25% (4) or 50% (2) padding.
-
-    The model's CPU kernels (oneDNN convolutions, deconvolutions and LSTMs) are created and
-    cached per input shape, in oneDNN's primitive cache (``ONEDNN_PRIMITIVE_CACHE_CAPACITY``,
-    1024 entries) and torch's (``LRU_CACHE_CAPACITY``, 1024), and an entry holds 150-330 KiB
-    (measured, torch 2.13). Every batch has other episode counts and lengths, so without
-    padding nearly every job added entries: the transition-model worker grew by ~30 MB per
-    1000 jobs with ``train_steps="batch"`` (issue 13, on recorded jobs of the maze soak; flat
-    with ``torch.backends.mkldnn`` off). Bucketed, a run meets a bounded set of shapes, which
-    the caches keep (and hit: the model's work takes about half the time)."""
-    if per_octave not in (1, 2, 4, 8):
-        raise ValueError(f"per_octave must be 1, 2, 4 or 8, got {per_octave}")
-    step = 1 << max(0, (n - 1).bit_length() - per_octave.bit_length())
-    return -(-n // step) * step
-
-
-def _pad_rows(x: torch.Tensor) -> torch.Tensor:
-    """``x`` with zero rows appended up to ``_bucket(len(x))`` rows. Callers drop what the
-    extra rows give: in a batch of observations rows are independent, and in an LSTM's
-    time dimension the extra steps come after the real ones."""
-    n = x.shape[0]
-    extra = _bucket(n) - n
-    return x if extra == 0 else torch.cat([x, x.new_zeros(extra, *x.shape[1:])])
-
-
 TRAIN_STEPS = ("batch", "episode")
 
 
@@ -348,21 +322,22 @@ class TransitionTrainer:
             return inputs.obs.new_zeros(0)
         m = tr.step.numel()
         with self._autocast(inputs.obs.device):
-            # every model input is padded to a bucketed size (_bucket): see _pad_rows
+            # every model input is padded to a bucketed size, so that a run meets a bounded
+            # set of shapes (traced_rl.shapes: oneDNN keeps a kernel per shape, issue 13)
             if inputs.distinct is None:
-                emb = self.model.encode(_pad_rows(inputs.obs[tr.step]))[:m]
+                emb = self.model.encode(pad_rows(inputs.obs[tr.step]))[:m]
             else:
-                emb = self.model.encode(_pad_rows(inputs.distinct))[inputs.inverse[tr.step]]
+                emb = self.model.encode(pad_rows(inputs.distinct))[inputs.inverse[tr.step]]
             feat = torch.cat([emb, inputs.action[tr.step]], -1)  # [M, D]
             # the LSTM's shape has two free dims (episodes, steps): powers of two keep the
             # pairs few (44 in 1168 jobs of the maze soak, 209 with 4 sizes per octave)
-            padded = feat.new_zeros(_bucket(tr.num_episodes, 1), _bucket(int(tr.lengths.max()), 1), feat.shape[-1])
+            padded = feat.new_zeros(bucket(tr.num_episodes, 1), bucket(int(tr.lengths.max()), 1), feat.shape[-1])
             padded[tr.episode, tr.position] = feat
             # padding sits after each episode's end (and in extra all-zero episodes) and the
             # LSTM is causal, so the padded run gives the packed result at every real step;
             # its backward is ~7x faster on CPU
             out, _ = self.model.rnn(padded)
-            pred = self.model.decode(_pad_rows(out[tr.episode, tr.position]))[:m]  # [M, *obs_shape]
+            pred = self.model.decode(pad_rows(out[tr.episode, tr.position]))[:m]  # [M, *obs_shape]
             return self._errors(pred, inputs.obs[tr.step + 1])
 
     def _episode_loss(self, s: _EpisodeSlices, e: int) -> torch.Tensor:
@@ -370,13 +345,13 @@ class TransitionTrainer:
         a, b = s.bounds[e], s.bounds[e + 1]
         with self._autocast(s.target.device):
             enc_in = s.enc_in[s.enc_bounds[e]:s.enc_bounds[e + 1]]
-            emb = self.model.encode(_pad_rows(enc_in))[:enc_in.shape[0]]
+            emb = self.model.encode(pad_rows(enc_in))[:enc_in.shape[0]]
             if s.local is not None:
                 emb = emb[s.local[a:b]]
             feat = torch.cat([emb, s.action[a:b]], -1)  # [L, D]
             # one sequence, zero initial state; padded after its end (causal: the real steps
             # are unchanged) to a bucketed length, as in transition_losses
-            out, _ = self.model.rnn(_pad_rows(feat).unsqueeze(0))
+            out, _ = self.model.rnn(pad_rows(feat).unsqueeze(0))
             return self._errors(self.model.decode(out[0])[:b - a], s.target[a:b]).mean()
 
     # ------------------------------------------------------------------ jobs
@@ -491,7 +466,8 @@ class TransitionPredictionLoss(TensorDictModuleBase):
         steps_per_batch: optimizer steps per training call (each on the whole batch);
             ``train_steps="batch"`` only.
         autocast_dtype: run the model under ``torch.autocast`` with this dtype (e.g.
-            ``torch.bfloat16``: ~2x faster on CPUs with AMX and on GPUs); default ``None``
+            ``torch.bfloat16``: ~2x faster on CPUs with AMX and on GPUs; refused where the
+            device has no native bfloat16, see :mod:`traced_rl.precision`); default ``None``
             keeps float32, as the official code. Losses are always float32.
         background: ``False`` (inline), ``"thread"`` / ``True`` or ``"process"`` (see above).
     """
@@ -519,6 +495,8 @@ class TransitionPredictionLoss(TensorDictModuleBase):
         mode = {False: None, None: None, True: "thread", "thread": "thread", "process": "process"}.get(background, "?")
         if mode == "?":
             raise ValueError(f"background must be False, 'thread' or 'process', got {background!r}")
+        device = next(model.parameters()).device
+        check_autocast(autocast_dtype, device, "TransitionPredictionLoss")
         self.model = model
         self.trainer = TransitionTrainer(model, loss=loss, lr=lr, weight_decay=weight_decay,
                                          max_grad_norm=max_grad_norm, steps_per_batch=steps_per_batch,
