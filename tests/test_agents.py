@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from torch import nn
 from torchrl.envs import Compose, InitTracker, TransformedEnv
 from torchrl.modules import set_recurrent_mode
 from torchrl.objectives import ClipPPOLoss
@@ -11,6 +12,7 @@ from torchrl.objectives.value import GAE
 
 from traced_rl.agents import MazeAgentConfig, make_maze_agent
 from traced_rl.agents.lstm import ResetLSTMModule, reset_lstm
+from traced_rl.agents.maze import MazeEncoder
 from traced_rl.agents.ppo import PPO, PPOConfig
 from traced_rl.envs.maze import ClutterGenerator, MazeEnv
 
@@ -264,3 +266,23 @@ def test_l2_value_loss_is_half_the_squared_error_times_value_coef():
         out = ppo.loss(ppo.trunk(batch.clone()))
     expect = 0.5 * 0.5 * ((batch["state_value"] - batch["value_target"]) ** 2).mean()
     assert float(out["loss_critic"]) == pytest.approx(float(expect), rel=1e-5)
+
+
+@pytest.mark.parametrize("view_size,channels", [(5, 16), (7, 4)])
+def test_encoder_dense_conv_is_the_convolution(view_size, channels):
+    """The encoder's matmul form against torch's conv2d and one-hot Linear (issue 14)."""
+    torch.manual_seed(view_size)
+    enc = MazeEncoder(MazeAgentConfig(view_size=view_size, conv_channels=channels))
+    nn.init.normal_(enc.conv.bias)  # a non-zero bias, so its placement is checked too
+    image = torch.randint(0, 11, (2, 32, view_size, view_size, 3), dtype=torch.uint8)
+    direction = torch.randint(0, 4, (2, 32))
+    out = enc(image, direction)
+    x = image.reshape(-1, view_size, view_size, 3).movedim(-1, 1).float() / 10.0
+    ref = torch.cat([torch.relu(enc.conv(x).flatten(1)),
+                     enc.direction(nn.functional.one_hot(direction.reshape(-1), 4).float())], -1)
+    assert out.shape == (2, 32, enc.cfg.embed_size)
+    assert torch.allclose(out.reshape(64, -1), ref, atol=1e-6)
+    grads = torch.autograd.grad(out.square().sum(), list(enc.parameters()))
+    refs = torch.autograd.grad(ref.square().sum(), list(enc.parameters()))
+    for g, r in zip(grads, refs, strict=True):
+        assert torch.allclose(g, r, rtol=1e-5, atol=1e-5 * float(r.abs().max()))

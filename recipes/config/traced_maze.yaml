@@ -25,6 +25,7 @@ env:
 collector:
   num_envs: 16
   rollout_length: 256
+  fused: true        # MazeRollout: the same batches as TorchRL's env.rollout, ~2x faster (issue 14)
 
 agent:
   hidden_size: 256

@@ -68,7 +68,15 @@ class MazeAgentConfig:
 
 
 class MazeEncoder(nn.Module):
-    """``image uint8[*B, V, V, 3]``, ``direction int64[*B]`` -> ``float[*B, embed_size]``."""
+    """``image uint8[*B, V, V, 3]``, ``direction int64[*B]`` -> ``float[*B, embed_size]``.
+
+    The 3x3 convolution over the ``V x V`` view is run as one matmul with a dense
+    ``[V·V·3, C·(V-2)²]`` matrix built from ``conv.weight`` (the same function, the
+    parameters and their gradients stay the conv's): on CPU, ``conv2d``'s set-up dominates
+    for such tiny images (~110 µs for 16 views, 25 µs as a matmul; 4.3 vs 1.2 ms for 4096,
+    docs/benchmarks.md). The direction's one-hot ``Linear`` is a column lookup (the same
+    numbers).
+    """
 
     def __init__(self, cfg: MazeAgentConfig):
         super().__init__()
@@ -77,12 +85,29 @@ class MazeEncoder(nn.Module):
         self.direction = nn.Linear(4, cfg.direction_embed)
         nn.init.xavier_uniform_(self.conv.weight)
         nn.init.zeros_(self.conv.bias)
+        v, o, ch = cfg.view_size, cfg.view_size - 2, cfg.conv_channels
+        # entry (row, col) of the dense matrix takes conv.weight.flatten()[src]: row = input
+        # cell (x, y, channel) of the image's own layout, col = output (out channel, x', y')
+        c, i, kx, ky, x, y = torch.meshgrid(*(torch.arange(k) for k in (ch, 3, 3, 3, o, o)), indexing="ij")
+        self.register_buffer("_rows", (((x + kx) * v + (y + ky)) * 3 + i).flatten(), persistent=False)
+        self.register_buffer("_cols", ((c * o + x) * o + y).flatten(), persistent=False)
+        self.register_buffer("_src", (((c * 3 + i) * 3 + kx) * 3 + ky).flatten(), persistent=False)
+
+    def dense_conv(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The conv as ``(weight [V·V·3, C·(V-2)²], bias [C·(V-2)²])`` for flattened views."""
+        v, o = self.cfg.view_size, self.cfg.view_size - 2
+        w = self.conv.weight
+        dense = w.new_zeros(v * v * 3, self.cfg.conv_channels * o * o).index_put(
+            (self._rows, self._cols), w.flatten()[self._src])
+        return dense, self.conv.bias.repeat_interleave(o * o)
 
     def forward(self, image: torch.Tensor, direction: torch.Tensor) -> torch.Tensor:
         lead = image.shape[:-3]
-        x = image.reshape(-1, *image.shape[-3:]).movedim(-1, 1).float() / 10.0  # [M, 3, x, y]
-        x = torch.relu(self.conv(x).flatten(1))
-        d = self.direction(nn.functional.one_hot(direction.reshape(-1).long(), 4).float())
+        v = self.cfg.view_size
+        weight, bias = self.dense_conv()
+        x = image.reshape(-1, v * v * 3).float() / 10.0  # [M, V·V·3]
+        x = torch.relu(torch.addmm(bias, x, weight))
+        d = self.direction.weight.t().index_select(0, direction.reshape(-1).long()) + self.direction.bias
         return torch.cat([x, d], -1).reshape(*lead, -1)
 
 
@@ -106,26 +131,41 @@ class MazeActorStep(TensorDictModuleBase):
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         if self.lstm.recurrent_mode:
             return self.actor(td)
-        embed = self.encoder(td.get("image"), td.get("direction"))
-        lead = embed.shape[:-1]
         h_key, c_key = self.lstm.in_keys[1:3]
-        h, c = self.lstm.step(embed.reshape(-1, embed.shape[-1]), td.get(h_key, None), td.get(c_key, None),
-                              td.get("is_init", None))
+        image = td.get("image")
+        lead = image.shape[:-3]
+        embed, h, c, logits, action, log_prob = self.act(image, td.get("direction"), td.get("is_init", None),
+                                                         td.get(h_key, None), td.get(c_key, None))
+        hidden = h.shape[-1]
+        td.set("embed", embed.reshape(*lead, -1))
+        td.set("features", h.reshape(*lead, hidden))
+        td.set("logits", logits.reshape(*lead, -1))
+        td.set("action", action.reshape(lead))
+        td.set(self.log_prob_key, log_prob.reshape(lead))
+        td.set(self.lstm.out_keys[1], h.reshape(*lead, 1, hidden))
+        td.set(self.lstm.out_keys[2], c.reshape(*lead, 1, hidden))
+        return td
+
+    def act(self, image: torch.Tensor, direction: torch.Tensor, is_init: torch.Tensor | None,
+            h: torch.Tensor | None, c: torch.Tensor | None) -> tuple[torch.Tensor, ...]:
+        """One step on plain tensors (what :meth:`forward` and
+        :class:`~traced_rl.envs.maze.rollout.MazeRollout` run).
+
+        ``image uint8[*B, V, V, 3]``, ``direction int64[*B]``, ``is_init bool[*B, 1]`` (or
+        ``None``), stored states ``h, c float[*B, 1, H]`` (or ``None``: zeros) ->
+        ``embed [M, E]``, ``h, c [M, H]`` (the new states), ``logits [M, A]``,
+        ``action int64[M]``, ``log_prob [M]`` with ``M = prod(B)``.
+        """
+        embed = self.encoder(image, direction)
+        embed = embed.reshape(-1, embed.shape[-1])
+        h, c = self.lstm.step(embed, h, c, is_init)
         logits = self.head(h)
         log_probs = logits - logits.logsumexp(-1, keepdim=True)  # as torch's Categorical
         if interaction_type() is InteractionType.RANDOM:
             action = torch.multinomial(log_probs.exp(), 1, True).squeeze(-1)
         else:
             action = log_probs.argmax(-1)
-        hidden = h.shape[-1]
-        td.set("embed", embed)
-        td.set("features", h.reshape(*lead, hidden))
-        td.set("logits", logits.reshape(*lead, -1))
-        td.set("action", action.reshape(lead))
-        td.set(self.log_prob_key, log_probs.gather(-1, action.unsqueeze(-1)).reshape(lead))
-        td.set(self.lstm.out_keys[1], h.reshape(*lead, 1, hidden))
-        td.set(self.lstm.out_keys[2], c.reshape(*lead, 1, hidden))
-        return td
+        return embed, h, c, logits, action, log_probs.gather(-1, action.unsqueeze(-1)).squeeze(-1)
 
 
 @dataclass

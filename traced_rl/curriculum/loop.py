@@ -102,6 +102,10 @@ class UEDLoop:
         buffer_metrics: ``buffer -> {name: float}``, more ``level_buffer/`` metrics every cycle.
         replay_draws: ``"rollout"`` (one level per slot and replay rollout) or ``"episode"``
             (a new Task-Priority draw at every episode end of a replay rollout).
+        rollout: ``(steps, reset_td) -> [N, steps] batch``, a drop-in for
+            ``env.rollout(steps, actor, tensordict=reset_td, break_when_any_done=False,
+            auto_reset=False)`` such as :class:`~traced_rl.envs.maze.rollout.MazeRollout`
+            (the same batch without TorchRL's per-step overhead); default ``None``: TorchRL's.
 
     ``env`` may have a batch of several dims (a ``ParallelEnv`` of ``[workers, envs]``): its
     slots are numbered row-major, and rollouts are flattened to ``[num_envs, T]``.
@@ -111,7 +115,8 @@ class UEDLoop:
                  buffer: LevelBuffer | None = None, regret: RegretScore, rollout_length: int = 256,
                  num_parents: int = 4, return_key: NestedKey = ("next", "reward"), solved_threshold: float = 0.0,
                  buffer_metrics: Callable[[LevelBuffer], dict[str, float]] | None = None,
-                 replay_draws: str = "rollout"):
+                 replay_draws: str = "rollout",
+                 rollout: Callable[[int, TensorDictBase], TensorDictBase] | None = None):
         if algo not in ALGORITHMS:
             raise ValueError(f"unknown algo {algo!r}; choose from {sorted(ALGORITHMS)}")
         if replay_draws not in REPLAY_DRAWS:
@@ -131,6 +136,7 @@ class UEDLoop:
         self.rollout_length, self.num_parents = rollout_length, num_parents
         self.return_key, self.solved_threshold, self.buffer_metrics = return_key, float(solved_threshold), buffer_metrics
         self.replay_draws = replay_draws
+        self._rollout = rollout
         # a start direction drawn at load (spec §4.5) belongs to the level that was played;
         # vars(), not getattr: a ParallelEnv would forward the lookup to its workers
         self._reads_levels = bool(vars(level_env(env)).get("randomize_start_dir", False))
@@ -155,8 +161,11 @@ class UEDLoop:
         with self._timed("rollout"):
             td = self.env.reset(levels=levels, level_ids=level_ids)
             with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM), use_level_source(self.env, source):
-                batch = self.env.rollout(self.rollout_length, self.actor, tensordict=td,
-                                         break_when_any_done=False, auto_reset=False)
+                if self._rollout is not None:
+                    batch = self._rollout(self.rollout_length, td)
+                else:
+                    batch = self.env.rollout(self.rollout_length, self.actor, tensordict=td,
+                                             break_when_any_done=False, auto_reset=False)
             if batch.batch_dims > 2:  # [W, E, T] from a ParallelEnv
                 batch = batch.reshape(self.num_envs, self.rollout_length)
         self.counters.env_steps += batch.numel()

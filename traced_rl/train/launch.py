@@ -10,7 +10,8 @@ What the recipes' command line means here:
 
 * ``resume=runs/x`` continues that run with **its own stored config** (the checkpoint's).
   Keys that may change on a resume (:data:`RESUME_MAY_CHANGE`: ``updates``, ``eval``,
-  ``logger``, ``checkpoint``, ``threads``, ``device``, ``time_limit_minutes``) take the
+  ``logger``, ``checkpoint``, ``threads``, ``device``, ``time_limit_minutes``, and
+  ``collector.fused``, which gives the same batches) take the
   command line's value; any other key given on the command line must equal the stored one,
   or the start is refused, naming the key and both values.
 * ``resume=auto`` continues the run in ``hydra.run.dir`` if it holds a checkpoint (a fixed
@@ -51,11 +52,12 @@ __all__ = ["Launch", "prepare", "prepare_from_hydra", "CheckConfig", "RESUME_MAY
 log = logging.getLogger("traced_rl")
 
 #: top-level keys and groups whose values may differ between a run and its resume
-RESUME_MAY_CHANGE = ("updates", "resume", "eval", "logger", "checkpoint", "threads", "device", "time_limit_minutes")
+RESUME_MAY_CHANGE = ("updates", "resume", "eval", "logger", "checkpoint", "threads", "device", "time_limit_minutes",
+                     "collector.fused")
 
 
 def _may_change(key: str) -> bool:
-    return key.split(".")[0] in RESUME_MAY_CHANGE
+    return key in RESUME_MAY_CHANGE or key.split(".")[0] in RESUME_MAY_CHANGE
 
 
 # ----------------------------------------------------------------------------- run dirs

@@ -18,6 +18,7 @@ from torchrl.envs import Compose, InitTracker, TransformedEnv
 from traced_rl.agents import MazeAgent, MazeAgentConfig, make_maze_agent
 from traced_rl.curriculum.loop import UEDLoop
 from traced_rl.envs.maze import ClutterGenerator, EmptyRoomGenerator, MazeEditor, MazeEnv
+from traced_rl.envs.maze.rollout import MazeRollout
 from traced_rl.envs.maze.suite import SUITES as MAZE_SUITES
 from traced_rl.scoring import ImageTransitionModel
 from traced_rl.train import common
@@ -99,7 +100,7 @@ MAZE_SCHEMA = Schema("maze", merge_keys(COMMON_KEYS, {
         "num_edits": POSITIVE_INT,
         "randomize_start_dir": Key(bool, null="the preset decides: reference true, paper false"),
     },
-    "collector": {"num_envs": POSITIVE_INT, "rollout_length": POSITIVE_INT},
+    "collector": {"num_envs": POSITIVE_INT, "rollout_length": POSITIVE_INT, "fused": Key(bool)},
     "agent": {"hidden_size": POSITIVE_INT,
               "heads": Key(list, item=POSITIVE_INT, null="the preset decides: paper [32, 32], reference [32]")},
     "eval": {"suite": Key(str, choices=MAZE_SUITES)},
@@ -149,5 +150,6 @@ def build_maze_run(cfg: dict) -> MazeRun:
     regret = make_regret(cfg, spec, lambda: ImageTransitionModel(view_size=e["view_size"]).to(device), obs_key="image")
     loop = UEDLoop(env, agent.actor_step, ppo, algo=algo, generator=generator, editor=editor, buffer=buffer,
                    regret=regret, rollout_length=c["rollout_length"], num_parents=lb["num_parents"],
-                   replay_draws=replay_draws(buffer))
+                   replay_draws=replay_draws(buffer),
+                   rollout=MazeRollout(env, agent.actor_step) if c.get("fused", True) else None)
     return MazeRun(dict(cfg), env, agent, ppo, generator, editor, buffer, regret, loop)

@@ -361,11 +361,12 @@ class MazeEnv(EnvBase):
             raise ValueError("level_ids given without levels")
         elif mask is not None and self.level_source is not None and slots.numel():
             # an auto-reset under a level source: the ended slots load freshly drawn levels
-            levels, level_ids = draw_levels(self.level_source, slots.numel(),
-                                            lambda lv, ids: self._check_levels(lv, slots, ids))
-            self._load(slots, levels, level_ids)
-            self._default_levels = False
+            self._restart(slots)
+            return self._reset_output()
         self._start_episodes(slots)
+        return self._reset_output()
+
+    def _reset_output(self) -> TensorDictBase:
         zeros = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)
         return self._output(None, zeros, zeros.clone())
 
@@ -418,6 +419,12 @@ class MazeEnv(EnvBase):
         if lo.item() < 0 or hi.item() >= NUM_ACTIONS:
             bad = ((action < 0) | (action >= NUM_ACTIONS)).nonzero().squeeze(-1).tolist()
             raise ValueError(f"action out of range 0..{NUM_ACTIONS - 1} for env slots {bad}")
+        return self._output(*self._advance(action))
+
+    def _advance(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Every slot's dynamics for ``action int64[N]`` (already checked): ``reward float[N, 1]``,
+        ``terminated bool[N, 1]``, ``truncated bool[N, 1]``. Shared by :meth:`_step` and
+        :class:`~traced_rl.envs.maze.rollout.MazeRollout`."""
         st = self._s
         key = action * 4 + st.dir
         fwd = st.pos + self._move_delta.index_select(0, key)
@@ -429,4 +436,14 @@ class MazeEnv(EnvBase):
         terminated = (move & (fwd_code == _GOAL)).unsqueeze(-1)
         steps = st.steps.unsqueeze(-1)
         reward = (1.0 - steps * (0.9 / self.max_steps)) * terminated
-        return self._output(reward, terminated, steps >= self.max_steps)
+        return reward, terminated, steps >= self.max_steps
+
+    def _restart(self, slots: torch.Tensor) -> None:
+        """The auto-reset of ``slots`` (``int64[k]``, ``k >= 1``): under a level source they load
+        freshly drawn levels, otherwise they replay their own."""
+        if self.level_source is not None:
+            levels, level_ids = draw_levels(self.level_source, slots.numel(),
+                                            lambda lv, ids: self._check_levels(lv, slots, ids))
+            self._load(slots, levels, level_ids)
+            self._default_levels = False
+        self._start_episodes(slots)

@@ -1,0 +1,118 @@
+"""`MazeRollout`: TorchRL's ``env.rollout`` for the maze student, in plain tensor ops.
+
+``MazeRollout(env, actor)(T, td)`` returns what
+
+    env.rollout(T, actor, tensordict=td, break_when_any_done=False, auto_reset=False)
+
+returns for ``env = TransformedEnv(MazeEnv, Compose(InitTracker(), primer))`` and a policy
+with the fused actor's ``act`` (:class:`~traced_rl.agents.maze.MazeActorStep`): the same
+``[N, T]`` TensorDict, key for key and bit for bit, with the same random draws (the
+policy's samples from torch's global generator, the level source's draws and the env's
+start directions, in the same order) and the env left in the same state
+(``tests/test_rollout.py``). TorchRL's loop spends ~0.5 ms a step on TensorDict
+bookkeeping (step_mdp, transforms, spec checks, the auto-reset merge), more than the maze's
+dynamics and the student's step together; here a step is the env's dynamics
+(:meth:`MazeEnv._advance`), its auto-reset (:meth:`MazeEnv._restart`) and the policy's
+``act``, and the batch is stacked once at the end.
+
+The policy protocol: ``act(image, direction, is_init, h, c) -> (embed, h, c, logits,
+action, log_prob)`` on ``[N, ...]`` tensors, as :meth:`MazeActorStep.act`; the key names
+are those of TorchRL's ``LSTMModule`` (``recurrent_state_h`` / ``_c``), read off the
+policy's ``lstm``.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.envs import InitTracker, TensorDictPrimer, TransformedEnv
+
+from traced_rl.envs.maze.env import MazeEnv
+
+__all__ = ["MazeRollout"]
+
+_ENV_KEYS = ("image", "direction", "level_id")
+
+
+class MazeRollout:
+    """A drop-in for ``env.rollout(steps, actor, tensordict=td, break_when_any_done=False,
+    auto_reset=False)`` (see the module docstring).
+
+    Args:
+        env: ``TransformedEnv(MazeEnv, Compose(InitTracker(), primer))``, the recipe's env.
+        actor: a module with ``act`` and ``lstm`` (:class:`~traced_rl.agents.maze.MazeActorStep`).
+
+    Raises ``ValueError`` naming what differs when ``env`` or ``actor`` is not of that form.
+    """
+
+    def __init__(self, env: TransformedEnv, actor):
+        if not isinstance(env, TransformedEnv) or not isinstance(env.base_env, MazeEnv):
+            raise ValueError(f"MazeRollout needs a TransformedEnv around a MazeEnv, got {type(env).__name__}")
+        kinds = [type(t) for t in env.transform]
+        if kinds != [InitTracker, TensorDictPrimer]:
+            raise ValueError(f"MazeRollout needs the transforms InitTracker, TensorDictPrimer (the LSTM's primer); "
+                             f"got {', '.join(k.__name__ for k in kinds)}")
+        if not (hasattr(actor, "act") and hasattr(actor, "lstm")):
+            raise ValueError(f"MazeRollout needs a policy with act() and lstm (MazeActorStep), got {type(actor).__name__}")
+        tracker, primer = env.transform[0], env.transform[1]
+        self.init_key = tracker.init_key
+        self.h_key, self.c_key = (k if isinstance(k, str) else k[-1] for k in actor.lstm.in_keys[1:3])
+        if sorted(primer.primers.keys()) != sorted([self.h_key, self.c_key]):
+            raise ValueError(f"the primer's keys {sorted(primer.primers.keys())} are not the policy's states "
+                             f"{[self.h_key, self.c_key]}")
+        self.env, self.base, self.actor = env, env.base_env, actor
+        self.log_prob_key = getattr(actor, "log_prob_key", "action_log_prob")
+
+    def __call__(self, steps: int, tensordict: TensorDictBase) -> TensorDictBase:
+        """``tensordict``: the env's reset output ``[N]``; returns the ``[N, steps]`` batch."""
+        if steps < 1:
+            raise ValueError(f"steps must be >= 1, got {steps}")
+        base, n = self.base, self.base.num_envs
+        done0 = tensordict.get("done")
+        if bool(done0.any()):
+            raise ValueError("MazeRollout starts from a reset tensordict (no slot done); got done slots "
+                             f"{done0.reshape(n).nonzero().squeeze(-1).tolist()}")
+        image, direction, level_id = (tensordict.get(k) for k in _ENV_KEYS)
+        is_init = tensordict.get(self.init_key)
+        h, c = tensordict.get(self.h_key), tensordict.get(self.c_key)  # [N, 1, H]
+        hidden = h.shape[-1]
+        false = torch.zeros(n, 1, dtype=torch.bool, device=base.device)
+        root = {k: [] for k in (*_ENV_KEYS, self.init_key, self.h_key, self.c_key, "embed", "features", "logits",
+                                "action", self.log_prob_key)}
+        nxt = {k: [] for k in (*_ENV_KEYS, "done", "terminated", "truncated", "reward", self.h_key, self.c_key)}
+        for _ in range(steps):
+            embed, h_new, c_new, logits, action, log_prob = self.actor.act(image, direction, is_init, h, c)
+            for key, value in ((("image", image), ("direction", direction), ("level_id", level_id),
+                                (self.init_key, is_init), (self.h_key, h), (self.c_key, c), ("embed", embed),
+                                ("features", h_new), ("logits", logits), ("action", action),
+                                (self.log_prob_key, log_prob))):
+                root[key].append(value)
+            reward, terminated, truncated = base._advance(action)
+            done = terminated | truncated
+            h, c = h_new.view(n, 1, hidden), c_new.view(n, 1, hidden)
+            image, direction, level_id = base._observe(), base._s.dir.clone(), base._s.level_id.clone()
+            for key, value in ((("image", image), ("direction", direction), ("level_id", level_id), ("done", done),
+                                ("terminated", terminated), ("truncated", truncated), ("reward", reward),
+                                (self.h_key, h), (self.c_key, c))):
+                nxt[key].append(value)
+            reset = done.view(n)
+            if bool(reset.any()):
+                slots = reset.nonzero().squeeze(-1)
+                base._restart(slots)
+                image = image.clone()
+                image[slots] = base._observe(slots)
+                direction = torch.where(reset, base._s.dir, direction)
+                level_id = torch.where(reset, base._s.level_id, level_id)
+                ended = done.unsqueeze(-1)  # [N, 1, 1]
+                h, c = h.masked_fill(ended, 0.0), c.masked_fill(ended, 0.0)  # as TorchRL's reset merge
+                is_init = done
+            else:
+                is_init = false
+        stack = {k: torch.stack(v, 1) for k, v in root.items()}
+        done_keys = {k: false.unsqueeze(1).expand(n, steps, 1).clone() for k in ("done", "terminated", "truncated")}
+        next_td = {k: torch.stack(v, 1) for k, v in nxt.items()}
+        next_td[self.init_key] = done_keys["done"].clone()
+        out = TensorDict._new_unsafe({**stack, **done_keys}, batch_size=torch.Size([n, steps]), device=base.device)
+        out.set("next", TensorDict._new_unsafe(next_td, batch_size=torch.Size([n, steps]), device=base.device))
+        out.refine_names(..., "time")
+        return out
