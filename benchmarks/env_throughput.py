@@ -4,7 +4,8 @@ Random actions over all 7 actions, auto-resets included (TorchRL's
 ``step_and_maybe_reset``), on 15x15 clutter levels with the paper's training settings
 (view 5, see-through walls, max_steps 250). Runs on one thread unless ``--threads``.
 
-    python benchmarks/env_throughput.py [--seconds 2] [--repeats 3] [--threads 1] [--device cpu] [--occlusion]
+    python benchmarks/env_throughput.py [--seconds 2] [--repeats 3] [--threads 1] [--occlusion]
+        [--device cpu] [--num-envs 1 16 256 1024]
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ def maze_steps_per_s(num_envs: int, seconds: float, device: str, occlusion: bool
             td["action"] = actions[(steps + t) % 1024]
             _, td = env.step_and_maybe_reset(td)
         steps += 50
-        if device == "cuda":
+        if torch.device(device).type == "cuda":
             torch.cuda.synchronize()
         elapsed = time.perf_counter() - start
         if elapsed > seconds:
@@ -81,8 +82,8 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=2.0, help="time per measurement")
     parser.add_argument("--repeats", type=int, default=3, help="rounds; the table shows medians")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
-    parser.add_argument("--device", default="cpu")
-    parser.add_argument("--num-envs", type=int, nargs="+", default=[1, 16, 256, 1024])
+    parser.add_argument("--device", default="cpu", help="MazeEnv's device (cpu, cuda, cuda:1); minigrid stays on CPU")
+    parser.add_argument("--num-envs", type=int, nargs="+", default=[1, 16, 256, 1024], help="MazeEnv batch sizes")
     parser.add_argument("--occlusion", action="store_true", help="also time occlusion=True")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)

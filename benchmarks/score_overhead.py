@@ -38,8 +38,8 @@ import time
 import torch
 from torch import nn
 
-from traced_rl.precision import bf16_supported
 from traced_rl.envs.maze import ClutterGenerator, MazeEditor, MazeEnv
+from traced_rl.precision import bf16_supported
 from traced_rl.scoring import (
     Episodes,
     ImageTransitionModel,

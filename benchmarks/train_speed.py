@@ -7,8 +7,8 @@ of the curriculum (replay + PPO update + children, and the exploration cycles be
 updates) rather than the warm-up, which has no PPO updates at all. Env steps/s counts every
 student step (replay, children and exploration rollouts).
 
-    python benchmarks/train_speed.py [--updates 20] [--algos accel traced] [--threads 1]
-    python benchmarks/train_speed.py --domain bipedal --updates 3 --warmup 1
+    python benchmarks/train_speed.py [--updates 20] [--algos accel traced] [--threads 1] [--device cpu]
+    python benchmarks/train_speed.py --domain bipedal --updates 3 --warmup 1 [--override collector.fused=false]
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import torch
+import yaml
 from omegaconf import OmegaConf
 
 from traced_rl.train.bipedal import build_bipedal_run
@@ -30,23 +31,31 @@ DOMAINS = {"maze": ("traced_maze.yaml", build_maze_run, "paper maze config (16 e
 
 
 def seconds_per_update(algo: str, updates: int, warmup: int, overrides: dict,
-                       domain: str = "maze") -> tuple[float, float]:
-    """Seconds per PPO update and env steps/s; ``overrides``: ``{group: {key: value}}``."""
+                       domain: str = "maze", device: str | None = None) -> tuple[float, float]:
+    """Seconds per PPO update and env steps/s; ``overrides``: ``{group: {key: value}}``;
+    ``device``: the config's top-level ``device`` (``None``: the recipe's, cpu)."""
     config, build, _ = DOMAINS[domain]
     cfg = OmegaConf.to_container(OmegaConf.load(CONFIGS / config), resolve=False)
     cfg.pop("hydra")
     cfg.update(algo=algo)
+    if device is not None:
+        cfg.update(device=device)
     for group, values in overrides.items():
         cfg[group].update(values)
     run = build(cfg)
     buf = run.buffer
     gen = torch.Generator().manual_seed(0)
     buf.insert_batch(run.generator.sample(buf.capacity), torch.rand(buf.capacity, generator=gen))
+    cuda = torch.device(cfg["device"]).type == "cuda"
     while run.ppo.num_updates < warmup:
         run.loop.cycle()
+    if cuda:
+        torch.cuda.synchronize()
     steps0, start, done0 = run.loop.counters.env_steps, time.perf_counter(), run.ppo.num_updates
     while run.ppo.num_updates < done0 + updates:
         run.loop.cycle()
+    if cuda:
+        torch.cuda.synchronize()
     elapsed = time.perf_counter() - start
     sps = (run.loop.counters.env_steps - steps0) / elapsed
     run.close()
@@ -61,16 +70,28 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--domain", choices=sorted(DOMAINS), default="maze")
     parser.add_argument("--workers", type=int, default=0, help="bipedal: env.workers (0: one process)")
+    parser.add_argument("--device", default=None,
+                        help="the config's top-level device (cpu, cuda, cuda:1); default: the recipe's (cpu)")
+    parser.add_argument("--override", action="append", default=[], metavar="GROUP.KEY=VALUE",
+                        help="a config value of the recipe (YAML), e.g. collector.fused=false; repeatable")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     overrides = {"env": {"workers": args.workers}} if args.domain == "bipedal" else {}
+    for item in args.override:
+        key, sep, value = item.partition("=")
+        group, dot, name = key.partition(".")
+        if not (sep and dot and group and name) or "." in name:
+            parser.error(f"--override takes GROUP.KEY=VALUE, got {item!r}")
+        overrides.setdefault(group, {})[name] = yaml.safe_load(value)
     print(f"machine: {platform.machine()}, {torch.get_num_threads()} thread(s), torch {torch.__version__}; "
-          f"{DOMAINS[args.domain][2]}, {args.updates} timed PPO updates after {args.warmup}")
+          f"{DOMAINS[args.domain][2]}, {args.updates} timed PPO updates after {args.warmup}"
+          + (f", device {args.device}" if args.device is not None else "")
+          + (f", overrides {' '.join(args.override)}" if args.override else ""))
     print("| algo | s per PPO update | env steps/s |")
     print("|---|---:|---:|")
     base = None
     for algo in args.algos:
-        spu, sps = seconds_per_update(algo, args.updates, args.warmup, overrides, args.domain)
+        spu, sps = seconds_per_update(algo, args.updates, args.warmup, overrides, args.domain, args.device)
         base = base or spu
         print(f"| {algo} | {spu:.2f} ({spu / base:.2f}x) | {sps:,.0f} |")
 

@@ -43,6 +43,7 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import nn
 
+from traced_rl.precision import check_autocast
 from traced_rl.scoring.episodes import (
     Episodes,
     MissingKeyError,
@@ -51,7 +52,6 @@ from traced_rl.scoring.episodes import (
     per_level_mean,
 )
 from traced_rl.scoring.worker import ProcessWorker
-from traced_rl.precision import check_autocast
 from traced_rl.shapes import bucket, pad_rows
 
 __all__ = ["ImageTransitionModel", "VectorTransitionModel", "TransitionPredictionLoss", "TransitionTrainer",
