@@ -128,6 +128,29 @@ def test_reset_lstm_matches_nn_lstm_episode_by_episode_values_and_gradients():
         assert torch.allclose(g, g_ref, atol=1e-10)
 
 
+def test_reset_lstm_with_bfloat16_matmuls_stays_close_to_float32():
+    """precision=bf16 (issue 14): the matmuls over all steps in bfloat16, the recurrence in
+    float32; outputs and gradients float32 and within ~1% of the float32 ones."""
+    torch.manual_seed(1)
+    lstm = torch.nn.LSTM(149, 64, batch_first=True)
+    x = torch.randn(4, 48, 149, requires_grad=True)
+    reset = torch.rand(4, 48) < 0.05
+    h0, c0 = torch.zeros(4, 48, 64), torch.zeros(4, 48, 64)
+    weight = torch.randn(4, 48, 64)
+    out = {}
+    for low in (None, torch.bfloat16):
+        y, c = reset_lstm(lstm, x, h0, c0, reset, low)
+        out[low] = (y, c, torch.autograd.grad((y * weight).sum(), [x, *lstm.parameters()]))
+    (y32, c32, g32), (y16, c16, g16) = out[None], out[torch.bfloat16]
+    assert y16.dtype == c16.dtype == torch.float32 and all(g.dtype == torch.float32 for g in g16)
+    assert not torch.equal(y16, y32)  # bfloat16 was really used
+    assert torch.allclose(y16, y32, atol=2e-2 * float(y32.abs().max()))
+    for a, b in zip(g16, g32, strict=True):
+        assert float((a - b).norm() / b.norm()) < 2e-2
+    with pytest.raises(ValueError, match="low must be None or torch.bfloat16"):
+        reset_lstm(lstm, x, h0, c0, reset, torch.float16)
+
+
 def test_reset_lstm_module_agrees_with_torchrl_lstm_module_in_both_modes():
     from tensordict import TensorDict
     from torchrl.modules import LSTMModule

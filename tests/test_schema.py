@@ -103,3 +103,33 @@ def test_the_recipe_refuses_a_bad_value_before_making_any_run_dir(tmp_path):
     assert "\n  collector.num_envs=2.5: must be an int >= 1 (got a float)\n" in out.stderr
     assert "Traceback" not in out.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("override", ["precision=bf16", "scores.atpl_bfloat16=true"])
+def test_bfloat16_is_refused_before_any_work_where_the_cpu_has_none(monkeypatch, override):
+    import traced_rl.precision as precision
+
+    monkeypatch.setattr(precision.torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False)
+    with pytest.raises(ConfigError) as err:
+        MAZE_SCHEMA.validate(recipe_config("traced_maze", override))
+    assert err.value.problems == [f"{override}: bfloat16 was asked for, but this CPU has neither AVX-512 BF16 nor AMX, "
+                                  "so bfloat16 would be emulated (slower than float32) and oneDNN cannot run an LSTM "
+                                  "in it; use float32 (precision=fp32 / atpl_bfloat16=false)"]
+    with pytest.raises(ConfigError, match="precision='fp16': must be one of"):
+        MAZE_SCHEMA.validate(recipe_config("traced_maze", "precision=fp16"))
+
+
+def test_precision_bf16_switches_the_student_and_the_transition_model(monkeypatch):
+    import torch
+
+    import traced_rl.precision as precision
+    from traced_rl.train.maze import build_maze_run
+
+    monkeypatch.setattr(precision.torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: True)
+    runs = {p: build_maze_run(recipe_config("traced_maze", "algo=traced", f"precision={p}", "collector.num_envs=4",
+                                            "scores.atpl_background=false")) for p in ("fp32", "bf16")}
+    assert runs["fp32"].agent.lstm.low is None and runs["fp32"].regret.transition.autocast_dtype is None
+    assert runs["bf16"].agent.lstm.low is torch.bfloat16
+    assert runs["bf16"].regret.transition.autocast_dtype is torch.bfloat16
+    for run in runs.values():
+        run.close()

@@ -34,14 +34,24 @@ class ResetLSTMFunction(torch.autograd.Function):
     weights as ``nn.LSTM``'s layer 0 (gate order i, f, g, o). Returns ``y [T, B, H]`` (the
     hidden state after each step) and ``c [T, B, H]`` (the cell state after each step; no
     gradient).
+
+    ``low`` (``None`` or ``torch.bfloat16``): the dtype of the matmuls over all ``T·B`` steps
+    at once, the input projection and the three gradient matmuls (half of the FLOPs; 5-10x
+    faster in bfloat16 on CPUs with AMX). Their results are rounded back to float32 and the
+    recurrent part (the per-step matmuls, the state) stays float32, as do the weights.
     """
 
     @staticmethod
-    def forward(ctx, x, h0, c0, reset, w_ih, w_hh, b_ih, b_hh):
+    def forward(ctx, x, h0, c0, reset, w_ih, w_hh, b_ih, b_hh, low=None):
         steps, batch, _ = x.shape
         hidden = w_hh.shape[1]
         # input projection of every step at once; the loop only adds the recurrent part
-        gates = torch.addmm(b_ih + b_hh, x.reshape(steps * batch, -1), w_ih.t()).view(steps, batch, 4 * hidden)
+        x_flat = x.reshape(steps * batch, -1)
+        if low is None:
+            gates = torch.addmm(b_ih + b_hh, x_flat, w_ih.t())
+        else:
+            gates = torch.mm(x_flat.to(low), w_ih.t().to(low)).to(x.dtype).add_(b_ih + b_hh)
+        gates = gates.view(steps, batch, 4 * hidden)
         w_hh_t = w_hh.t().contiguous()  # 20% faster per-step matmuls than the strided view
         ys = x.new_empty(steps, batch, hidden)
         cs = x.new_empty(steps, batch, hidden)
@@ -65,6 +75,7 @@ class ResetLSTMFunction(torch.autograd.Function):
             torch.tanh(c, out=tanh_c[t])
             h = torch.mul(o, tanh_c[t], out=ys[t])
         ctx.save_for_backward(x, reset, w_ih, w_hh, gates, cs, tanh_c, h_prev, c_prev)
+        ctx.low = low
         ctx.mark_non_differentiable(cs)
         return ys, cs
 
@@ -97,23 +108,30 @@ class ResetLSTMFunction(torch.autograd.Function):
                 dh_next = dh_next * carried[t]
                 dc_next = dc_next * carried[t]
         dg = d_gates.view(steps * batch, 4 * hidden)
-        d_x = (dg @ w_ih).view_as(x)
-        d_w_ih = dg.t() @ x.reshape(steps * batch, -1)
-        d_w_hh = dg.t() @ h_prev.view(steps * batch, hidden)
         d_b = dg.sum(0)
-        return d_x, None, None, None, d_w_ih, d_w_hh, d_b, d_b
+        x_flat, h_flat = x.reshape(steps * batch, -1), h_prev.view(steps * batch, hidden)
+        if ctx.low is not None:
+            low = ctx.low
+            dg, w_ih, x_flat, h_flat = dg.to(low), w_ih.to(low), x_flat.to(low), h_flat.to(low)
+        dtype = x.dtype  # results back in the inputs' dtype
+        d_x = (dg @ w_ih).to(dtype).view_as(x)
+        d_w_ih = (dg.t() @ x_flat).to(dtype)
+        d_w_hh = (dg.t() @ h_flat).to(dtype)
+        return d_x, None, None, None, d_w_ih, d_w_hh, d_b, d_b, None
 
 
 def reset_lstm(lstm: torch.nn.LSTM, x: torch.Tensor, h0: torch.Tensor, c0: torch.Tensor,
-               reset: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+               reset: torch.Tensor, low: torch.dtype | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Batch-first wrapper: ``x [B, T, I]``, ``h0, c0 [B, T, H]``, ``reset bool[B, T]`` ->
-    ``y, c [B, T, H]`` (``reset[:, 0]`` is forced on)."""
+    ``y, c [B, T, H]`` (``reset[:, 0]`` is forced on); ``low`` as :class:`ResetLSTMFunction`."""
+    if low not in (None, torch.bfloat16):
+        raise ValueError(f"low must be None or torch.bfloat16, got {low}")
     if lstm.num_layers != 1 or lstm.bidirectional or lstm.proj_size or not lstm.bias or not lstm.batch_first:
         raise ValueError("reset_lstm supports a batch-first, one-layer, unidirectional LSTM with biases")
     reset = reset.clone()
     reset[:, 0] = True
     tm = [v.transpose(0, 1).contiguous() for v in (x, h0, c0, reset)]
-    y, c = ResetLSTMFunction.apply(*tm, lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0)
+    y, c = ResetLSTMFunction.apply(*tm, lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0, low)
     return y.transpose(0, 1), c.transpose(0, 1)
 
 
@@ -121,8 +139,13 @@ class ResetLSTMModule(LSTMModule):
     """``LSTMModule`` whose recurrent mode runs :func:`reset_lstm` (same keys, same results).
 
     Unlike the parent, the hidden states it writes in recurrent mode are the true states
-    after every step, not placeholders.
+    after every step, not placeholders. :attr:`low` (``None`` or ``torch.bfloat16``, set by
+    :func:`traced_rl.agents.maze.set_precision`) is the dtype of the recurrent mode's
+    matmuls over all steps (see :class:`ResetLSTMFunction`); rollouts' single steps stay
+    float32.
     """
+
+    low: torch.dtype | None = None
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
@@ -145,7 +168,7 @@ class ResetLSTMModule(LSTMModule):
             h0 = x.new_zeros(*x.shape[:2], 1, self.lstm.hidden_size)
             c0 = torch.zeros_like(h0)
         is_init = td.get("is_init").reshape(x.shape[:2])
-        y, c = reset_lstm(self.lstm, x, h0[..., 0, :], c0[..., 0, :], is_init)
+        y, c = reset_lstm(self.lstm, x, h0[..., 0, :], c0[..., 0, :], is_init, self.low)
         td.set(self.out_keys[0], y)
         td.set(self.out_keys[1], y.detach().unsqueeze(-2))
         td.set(self.out_keys[2], c.unsqueeze(-2))

@@ -136,6 +136,8 @@ def build_maze_run(cfg: dict) -> MazeRun:
     e, c, lb = cfg["env"], cfg["collector"], cfg["level_buffer"]
     torch.manual_seed(seed)
     agent = build_maze_agent(cfg)
+    if cfg.get("precision") == "bf16":
+        agent.lstm.low = torch.bfloat16  # the PPO update's matmuls over all steps (ResetLSTMFunction)
     env = TransformedEnv(MazeEnv(c["num_envs"], e["size"], view_size=e["view_size"], max_steps=e["max_steps"],
                                  randomize_start_dir=bool(e["randomize_start_dir"]), device=device, seed=seed),
                          Compose(InitTracker(), agent.primer()))

@@ -26,6 +26,7 @@ import torch
 
 from traced_rl.curriculum.config import PRESETS
 from traced_rl.curriculum.loop import ALGORITHMS
+from traced_rl.precision import check_autocast
 from traced_rl.scoring.atpl import TRAIN_STEPS
 from traced_rl.scoring.regret import LEVEL_SCORES, REDUCTIONS
 from traced_rl.scoring.value import SCORES
@@ -183,7 +184,7 @@ class Schema:
         problems: list[str] = []
         self._walk(self.keys, {k: v for k, v in cfg.items() if k != "hydra"}, "", problems)
         if not problems:
-            for cross in self.cross:
+            for cross in (*COMMON_CROSS, *self.cross):
                 problems.extend(cross(cfg))
         return problems
 
@@ -253,6 +254,8 @@ COMMON_KEYS: dict[str, Any] = {
     "threads": POSITIVE_INT,
     "resume": Key(str, null="a new run"),
     "time_limit_minutes": Key(float, min=0),
+    # bf16: the student's matmuls over all steps and the transition model in bfloat16 (issue 14)
+    "precision": Key(str, choices=("fp32", "bf16")),
     "loss": {
         "gamma": Key(float, min=0, max=1, min_open=True),
         "lmbda": UNIT,
@@ -303,6 +306,23 @@ COMMON_KEYS: dict[str, Any] = {
         "keep": Key(bool),
     },
 }
+
+
+def _precision_runs_here(cfg: Mapping) -> list[str]:
+    """bfloat16 only where the device runs it natively (:mod:`traced_rl.precision`)."""
+    asked = [key for key, on in (("precision=bf16", cfg.get("precision") == "bf16"),
+                                 ("scores.atpl_bfloat16=true", cfg["scores"].get("atpl_bfloat16") is True)) if on]
+    if not asked:
+        return []
+    try:
+        check_autocast(torch.bfloat16, cfg["device"], ", ".join(asked))
+    except ValueError as err:
+        return [str(err)]
+    return []
+
+
+#: checks across keys that every recipe runs
+COMMON_CROSS: tuple[Callable[[Mapping], list[str]], ...] = (_precision_runs_here,)
 
 
 def merge_keys(base: Mapping[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
