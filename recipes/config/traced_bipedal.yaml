@@ -25,6 +25,8 @@ env:
 collector:
   num_envs: 4
   rollout_length: 2048
+  fused: true         # env.workers=0 on the CPU: collect with BipedalRollout (the same batches as TorchRL's
+                      # env.rollout, bit for bit, without its per-step TensorDict work); false: env.rollout
 
 agent:
   hidden: [64, 64]    # actor and critic MLPs (tanh)

@@ -3,8 +3,10 @@
 ``build_bipedal_run(cfg)`` turns the recipe's config (the groups of
 ``recipes/config/traced_bipedal.yaml``, the same as the maze recipe's) into:
 
-* the training env: ``BipedalLevelEnv(num_envs)`` in this process (``env.workers=0``) or
-  ``make_parallel_bipedal_env(workers, num_envs / workers)``, with
+* the training env: ``BipedalLevelEnv(num_envs)`` in this process (``env.workers=0``; with
+  ``collector.fused``, the default, on the CPU its rollouts are
+  :class:`~traced_rl.envs.bipedal.rollout.BipedalRollout`'s, the same batches as TorchRL's
+  ``env.rollout`` at about half the cost) or ``make_parallel_bipedal_env(workers, num_envs / workers)``, with
   :class:`~traced_rl.envs.transforms.ReturnScaling` (``env.return_scaling``, the official
   code's return normalisation: PPO, GAE and the scores see scaled rewards; episode
   returns and ``train/solved_rate`` use the raw ones, ``("next", "reward_raw")``);
@@ -42,6 +44,7 @@ from traced_rl.envs.bipedal import (
     make_generator,
     make_parallel_bipedal_env,
 )
+from traced_rl.envs.bipedal.rollout import BipedalRollout
 from traced_rl.envs.bipedal.suite import _ALL as HELD_OUT_TERRAINS
 from traced_rl.envs.bipedal.suite import SOLVED_THRESHOLD
 from traced_rl.envs.bipedal.suite import SUITES as BIPEDAL_SUITES
@@ -150,7 +153,7 @@ def _across_keys(cfg: dict) -> list[str]:
 BIPEDAL_SCHEMA = Schema("bipedal", merge_keys(COMMON_KEYS, {
     "env": {"max_steps": POSITIVE_INT, "workers": Key(int, min=0), "num_edits": POSITIVE_INT,
             "return_scaling": Key(bool)},
-    "collector": {"num_envs": POSITIVE_INT, "rollout_length": POSITIVE_INT},
+    "collector": {"num_envs": POSITIVE_INT, "rollout_length": POSITIVE_INT, "fused": Key(bool)},
     "agent": {"hidden": Key(list, item=POSITIVE_INT, nonempty=True)},
     "loss": {"clip_value": Key(float, min=0, min_open=True, null="no value clipping"),
              "value_loss": Key(str, choices=("l2", "smooth_l1"))},
@@ -201,11 +204,14 @@ def build_bipedal_run(cfg: dict) -> BipedalRun:
     env = TransformedEnv(_make_env(cfg, seed, device))
     if scaling is not None:
         env.append_transform(scaling)
+    # collector.fused: the serial CPU env collects with BipedalRollout (the same batches as
+    # env.rollout); worker processes (env.workers > 0) and other devices keep TorchRL's rollout
+    fused = c.get("fused", True) and e["workers"] == 0 and torch.device(device).type == "cpu"
     loop = UEDLoop(env, agent.actor, ppo, algo=algo, generator=generator, editor=editor, buffer=buffer,
                    regret=regret, rollout_length=c["rollout_length"], num_parents=lb["num_parents"],
                    return_key=("next", scaling.raw_key) if scaling is not None else ("next", "reward"),
                    solved_threshold=SOLVED_THRESHOLD, buffer_metrics=band_proportions,
-                   replay_draws=replay_draws(buffer))
+                   replay_draws=replay_draws(buffer), rollout=BipedalRollout(env, agent) if fused else None)
     return BipedalRun(dict(cfg), env, agent, ppo, generator, editor, buffer, regret, loop, scaling)
 
 

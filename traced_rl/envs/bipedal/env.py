@@ -111,6 +111,9 @@ class BipedalLevelEnv(EnvBase):
 
     #: where auto-resets take the next level from (``None``: the slot's own level)
     level_source: LevelSource | None = None
+    #: step the walkers with gymnasium's own ``step`` instead of the identical, leaner
+    #: :meth:`~traced_rl.envs.bipedal.walker.ParamBipedalWalker.step_floats` (tests, benchmarks)
+    gymnasium_step: bool = False
 
     def __init__(self, num_envs: int = 1, *, max_steps: int = MAX_EPISODE_STEPS, resample_seeds: bool = False,
                  seed: int | None = None, first_level_id: int = 0, device: torch.device | str = "cpu"):
@@ -248,15 +251,27 @@ class BipedalLevelEnv(EnvBase):
             self._default_levels = False
         elif level_ids is not None:
             raise ValueError("level_ids given without levels")
-        elif mask is not None and self.level_source is not None and slots.numel():
-            # an auto-reset under a level source: the ended slots load freshly drawn levels
+        if mask is not None and levels is None:
+            self._restart(slots)  # an auto-reset: a level-source draw or the slot's own level
+        else:
+            self._start_episodes(slots)
+        return self._output(False, *self._no_done())
+
+    def _no_done(self) -> tuple[np.ndarray, np.ndarray]:
+        zeros = np.zeros((self.num_envs, 1), dtype=bool)
+        return zeros, zeros.copy()
+
+    def _restart(self, slots: torch.Tensor) -> None:
+        """What a reset with ``"_reset"`` (an auto-reset) does to the ended ``slots``
+        (``int64[k]``): under a level source they load freshly drawn levels, otherwise they
+        replay their own; then their episodes start."""
+        if self.level_source is not None and slots.numel():
             levels, level_ids = draw_levels(self.level_source, slots.numel(),
                                             lambda lv, ids: check_reset_levels(lv, slots, ids))
             self._load(slots, levels, level_ids)
             self._default_levels = False
         self._start_episodes(slots)
-        zeros = np.zeros((self.num_envs, 1), dtype=bool)
-        return self._output(False, zeros, zeros.copy())
+
 
     def step(self, tensordict: TensorDictBase) -> TensorDictBase:
         """:meth:`EnvBase.step` with the same result, minus its generic post-processing.
@@ -277,17 +292,27 @@ class BipedalLevelEnv(EnvBase):
         action = tensordict.get("action").detach()
         if action.shape != (self.num_envs, ACTION_DIM):
             action = action.reshape(self.num_envs, ACTION_DIM)
-        actions = action.cpu().tolist()
+        truncated = self._advance(action.cpu().tolist())
+        return self._output(True, self._s.terminated.copy(), truncated)
+
+    def _advance(self, actions: list[list[float]]) -> np.ndarray:
+        """Step every walker with its row of ``actions`` (4 finite Python floats each): the
+        observation, reward and ``terminated`` land in the slot state (``_s.obs``,
+        ``_s.reward``, ``_s.terminated``); returns ``truncated`` ``bool[N, 1]``. Raises
+        ``ValueError`` naming the slots whose action is NaN or infinite, before any walker moves."""
         if not math.isfinite(sum(map(sum, actions))):  # one Python sum: NaN / inf anywhere
             bad = [i for i, a in enumerate(actions) if not all(map(math.isfinite, a))]
             if bad:
                 raise ValueError(f"action is NaN or infinite for env slots {bad}")
         st = self._s
         obs, reward, term = st.obs, st.reward, st.terminated
-        # each slot gets its raw action as 4 Python floats; gymnasium's step takes sign() and
-        # clip(|a|, 0, 1) itself, exactly as for a numpy row
-        for i, (walker, a) in enumerate(zip(self._walkers, actions, strict=True)):
-            obs[i], reward[i, 0], term[i, 0], _, _ = walker.step(a)
+        # each slot gets its raw action as 4 Python floats; the walker takes sign() and
+        # clip(|a|, 0, 1) itself, exactly as gymnasium's step for a numpy row
+        if self.gymnasium_step:
+            for i, (walker, a) in enumerate(zip(self._walkers, actions, strict=True)):
+                obs[i], reward[i, 0], term[i, 0], _, _ = walker.step(a)
+        else:
+            for i, (walker, a) in enumerate(zip(self._walkers, actions, strict=True)):
+                obs[i], reward[i, 0], term[i, 0], _, _ = walker.step_floats(a)
         st.steps += 1
-        truncated = (st.steps >= self.max_steps)[:, None]
-        return self._output(True, term.copy(), truncated)
+        return (st.steps >= self.max_steps)[:, None]

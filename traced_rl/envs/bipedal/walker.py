@@ -31,6 +31,12 @@ gymnasium's order, so ``params = [1, 0, 0, 0, 0, 0, 0, 1]`` with seed ``s`` repr
 reference's for the same seed (it used numpy's legacy ``RandomState``).
 
 Gymnasium's class has no time limit; :func:`make_walker` adds ``TimeLimit(2000)``.
+
+:meth:`ParamBipedalWalker.step_floats` is gymnasium's ``step`` for an action of 4 Python
+floats with the same Box2D calls and the same numbers, minus the numpy scalar calls
+(``np.clip(np.abs(a), 0, 1)`` eight times a step, ~35 us of its ~150 us);
+:class:`~traced_rl.envs.bipedal.env.BipedalLevelEnv` steps its walkers with it
+(``tests/test_bipedal_rollout.py`` checks it against gymnasium's ``step``).
 """
 
 from __future__ import annotations
@@ -64,6 +70,10 @@ STAIR_WIDTH = 4  # reference: randint(4, 5)
 MIN_HEIGHT = 0.01  # steps; lower stumps / stairs are skipped (a flat box is no Box2D polygon)
 
 _GRASS, _STUMP, _STAIRS, _PIT = "grass", "stump", "stairs", "pit"
+# gymnasium's lidar ray ends, relative to the hull: the same expressions, computed once
+_LIDAR_DX = tuple(math.sin(1.5 * i / 10.0) * _bw.LIDAR_RANGE for i in range(10))
+_LIDAR_DY = tuple(math.cos(1.5 * i / 10.0) * _bw.LIDAR_RANGE for i in range(10))
+_SPEEDS = (_bw.SPEED_HIP, _bw.SPEED_KNEE, _bw.SPEED_HIP, _bw.SPEED_KNEE)
 _OBSTACLE_ORDER = (_STUMP, _STAIRS, _PIT)
 _UINT64 = (1 << 64) - 1
 
@@ -240,6 +250,79 @@ class ParamBipedalWalker(_bw.BipedalWalker):
         self._destroy()
         self.world = Box2D.b2World()
         return super().reset(seed=None, options=options or None)
+
+    def step_floats(self, action: Sequence[float]):
+        """Gymnasium's ``step`` for ``action`` = 4 finite Python floats, with the same result.
+
+        The same Box2D calls in the same order and the same double-precision arithmetic as
+        ``BipedalWalker.step`` (``gymnasium`` 1.x, ``control_speed = False``), with Python's
+        ``min(abs(a), 1.0)`` and a comparison for ``np.clip(np.abs(a), 0, 1)`` and
+        ``np.sign(a)`` (identical for finite floats, ``-0.0`` included) and the lidar's ray
+        offsets computed once. Anything else (numpy actions, NaN, ``render_mode="human"``)
+        goes to gymnasium's ``step``.
+
+        Returns:
+            ``(observation float32[24], reward, terminated, False, {})`` as gymnasium's.
+        """
+        if self.render_mode == "human" or len(action) != 4 or not all(type(a) is float for a in action) \
+                or not math.isfinite(action[0] + action[1] + action[2] + action[3]):
+            return super().step(action)
+        assert self.hull is not None
+        clipped = [a if a <= 1.0 else 1.0 for a in map(abs, action)]  # np.clip(np.abs(a), 0, 1)
+        torque = _bw.MOTORS_TORQUE
+        for joint, a, c, speed in zip(self.joints, action, clipped, _SPEEDS, strict=True):
+            joint.motorSpeed = float(speed * (1.0 if a > 0 else (-1.0 if a < 0 else 0.0)))  # np.sign(a)
+            joint.maxMotorTorque = float(torque * c)
+
+        self.world.Step(1.0 / _bw.FPS, 6 * 30, 2 * 30)
+
+        hull, joints, lidar = self.hull, self.joints, self.lidar
+        pos = hull.position
+        vel = hull.linearVelocity
+        x0, y0 = pos[0], pos[1]
+        for i in range(10):
+            ray = lidar[i]
+            ray.fraction = 1.0
+            ray.p1 = pos
+            ray.p2 = (x0 + _LIDAR_DX[i], y0 - _LIDAR_DY[i])
+            self.world.RayCast(ray, ray.p1, ray.p2)
+
+        fps, speed_hip, speed_knee = _bw.FPS, _bw.SPEED_HIP, _bw.SPEED_KNEE
+        state = [
+            hull.angle,
+            2.0 * hull.angularVelocity / fps,
+            0.3 * vel.x * (_bw.VIEWPORT_W / SCALE) / fps,
+            0.3 * vel.y * (_bw.VIEWPORT_H / SCALE) / fps,
+            joints[0].angle,
+            joints[0].speed / speed_hip,
+            joints[1].angle + 1.0,
+            joints[1].speed / speed_knee,
+            1.0 if self.legs[1].ground_contact else 0.0,
+            joints[2].angle,
+            joints[2].speed / speed_hip,
+            joints[3].angle + 1.0,
+            joints[3].speed / speed_knee,
+            1.0 if self.legs[3].ground_contact else 0.0,
+        ]
+        state += [ray.fraction for ray in lidar]
+
+        self.scroll = pos.x - _bw.VIEWPORT_W / SCALE / 5
+        shaping = 130 * pos[0] / SCALE
+        shaping -= 5.0 * abs(state[0])
+        reward = 0
+        if self.prev_shaping is not None:
+            reward = shaping - self.prev_shaping
+        self.prev_shaping = shaping
+        for c in clipped:
+            reward -= 0.00035 * torque * c
+
+        terminated = False
+        if self.game_over or pos[0] < 0:
+            reward = -100
+            terminated = True
+        if pos[0] > (TERRAIN_LENGTH - TERRAIN_GRASS) * TERRAIN_STEP:
+            terminated = True
+        return np.array(state, dtype=np.float32), reward, terminated, False, {}
 
     def _generate_terrain(self, hardcore: bool) -> None:
         """Turn :func:`plan_terrain` into Box2D bodies and the render polygons (gymnasium's layout)."""
