@@ -143,6 +143,7 @@ def test_reset_lstm_with_bfloat16_matmuls_stays_close_to_float32():
         out[low] = (y, c, torch.autograd.grad((y * weight).sum(), [x, *lstm.parameters()]))
     (y32, c32, g32), (y16, c16, g16) = out[None], out[torch.bfloat16]
     assert y16.dtype == c16.dtype == torch.float32 and all(g.dtype == torch.float32 for g in g16)
+    assert torch.allclose(c16, c32, atol=2e-2 * float(c32.abs().max()))
     assert not torch.equal(y16, y32)  # bfloat16 was really used
     assert torch.allclose(y16, y32, atol=2e-2 * float(y32.abs().max()))
     for a, b in zip(g16, g32, strict=True):

@@ -96,7 +96,7 @@ class BipedalAgent:
         return self.policy_net[-1].state_independent_scale
 
     @property
-    def actor_step(self) -> "BipedalActorStep":
+    def actor_step(self) -> BipedalActorStep:
         """The actor's sampling step on plain tensors (:class:`BipedalActorStep`)."""
         return BipedalActorStep(self.policy_net)
 

@@ -84,11 +84,18 @@ class ResetLSTMFunction(torch.autograd.Function):
     def backward(ctx, grad_y, _grad_c):
         x, reset, w_ih, w_hh, gates, cs, tanh_c, h_prev, c_prev = ctx.saved_tensors
         steps, batch, hidden = cs.shape
-        i, f, cand, o = gates.chunk(4, 2)
-        # d c_t / d h_t and the per-gate factors turning dc (dh for o) into pre-activation grads
-        dc_from_dh = o * (1 - tanh_c * tanh_c)
-        factors = torch.cat([cand * i * (1 - i), c_prev * f * (1 - f), i * (1 - cand * cand),
-                             tanh_c * o * (1 - o)], 2).view(steps, batch, 4, hidden)
+        a = gates.view(steps, batch, 4, hidden)  # the activations i, f, g, o
+        # the factors turning dc (dh for o) into the pre-activation gradients, in a few passes
+        # over contiguous memory (elementwise ops on the strided gate views were 20% of the
+        # update): s(1-s) for the sigmoids, 1-g² for the candidate, times each gate's partner
+        # (g, c_prev, i, tanh_c)
+        one = torch.ones((), dtype=cs.dtype)
+        factors = torch.addcmul(a, a, a, value=-1)
+        cand = a[:, :, 2]
+        torch.addcmul(one, cand, cand, value=-1, out=factors[:, :, 2])
+        factors.mul_(torch.stack([cand, c_prev, a[:, :, 0], tanh_c], 2))
+        dc_from_dh = torch.addcmul(one, tanh_c, tanh_c, value=-1).mul_(a[:, :, 3])  # d c_t / d h_t
+        f = a[:, :, 1]
         d_gates = torch.empty_like(factors)
         carried = reset.logical_not().unsqueeze(-1)  # state of step t came from step t-1
         any_reset = reset.any(1).tolist()
@@ -99,9 +106,9 @@ class ResetLSTMFunction(torch.autograd.Function):
         for t in range(steps - 1, -1, -1):
             dh = grad_y[t] + dh_next
             dc = torch.addcmul(dc_next, dh, dc_from_dh[t])
-            torch.mul(factors[t, :, :3], dc.unsqueeze(1), out=d_gates[t, :, :3])
-            torch.mul(factors[t, :, 3], dh, out=d_gates[t, :, 3])
-            dg = d_gates[t].view(batch, 4 * hidden)
+            # one contiguous multiply ([dc, dc, dc, dh] side by side; a broadcast was 4x slower)
+            dg = torch.mul(factors[t].view(batch, 4 * hidden), torch.cat((dc, dc, dc, dh), 1),
+                           out=d_gates[t].view(batch, 4 * hidden))
             dh_next = dg @ w_hh
             dc_next = dc * f[t]
             if any_reset[t]:  # the state came from the batch, not from step t-1

@@ -101,10 +101,12 @@ class MazeEncoder(nn.Module):
             (self._rows, self._cols), w.flatten()[self._src])
         return dense, self.conv.bias.repeat_interleave(o * o)
 
-    def forward(self, image: torch.Tensor, direction: torch.Tensor) -> torch.Tensor:
+    def forward(self, image: torch.Tensor, direction: torch.Tensor,
+                conv: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+        """``conv``: :meth:`dense_conv`'s result to reuse (a rollout builds it once, not every step)."""
         lead = image.shape[:-3]
         v = self.cfg.view_size
-        weight, bias = self.dense_conv()
+        weight, bias = self.dense_conv() if conv is None else conv
         x = image.reshape(-1, v * v * 3).float() / 10.0  # [M, V·V·3]
         x = torch.relu(torch.addmm(bias, x, weight))
         d = self.direction.weight.t().index_select(0, direction.reshape(-1).long()) + self.direction.bias
@@ -147,16 +149,18 @@ class MazeActorStep(TensorDictModuleBase):
         return td
 
     def act(self, image: torch.Tensor, direction: torch.Tensor, is_init: torch.Tensor | None,
-            h: torch.Tensor | None, c: torch.Tensor | None) -> tuple[torch.Tensor, ...]:
+            h: torch.Tensor | None, c: torch.Tensor | None,
+            conv: tuple[torch.Tensor, torch.Tensor] | None = None) -> tuple[torch.Tensor, ...]:
         """One step on plain tensors (what :meth:`forward` and
         :class:`~traced_rl.envs.maze.rollout.MazeRollout` run).
 
         ``image uint8[*B, V, V, 3]``, ``direction int64[*B]``, ``is_init bool[*B, 1]`` (or
         ``None``), stored states ``h, c float[*B, 1, H]`` (or ``None``: zeros) ->
         ``embed [M, E]``, ``h, c [M, H]`` (the new states), ``logits [M, A]``,
-        ``action int64[M]``, ``log_prob [M]`` with ``M = prod(B)``.
+        ``action int64[M]``, ``log_prob [M]`` with ``M = prod(B)``. ``conv``: the encoder's
+        :meth:`MazeEncoder.dense_conv`, when the caller keeps it across steps.
         """
-        embed = self.encoder(image, direction)
+        embed = self.encoder(image, direction, conv)
         embed = embed.reshape(-1, embed.shape[-1])
         h, c = self.lstm.step(embed, h, c, is_init)
         logits = self.head(h)

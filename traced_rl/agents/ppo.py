@@ -222,6 +222,10 @@ class PPO:
             adv = batch.get(self.loss.tensor_keys.advantage)
             data = batch.clone(False)  # shallow: the caller's advantages stay raw (the scores may read them)
             data.set(self.loss.tensor_keys.advantage, (adv - adv.mean()) / (adv.std() + 1e-5))
+        if self.loss.tensor_keys.advantage in data.keys():
+            # with the advantages there the loss reads no ("next", ...) key: not copying them
+            # into every minibatch saves half of its gather (~15 ms of each maze epoch)
+            data = data.exclude("next")
         if cfg.minibatch_over == "steps":
             data = data.reshape(-1)  # [N*T]: GAE has already run on the [N, T] layout
         n = data.shape[0]

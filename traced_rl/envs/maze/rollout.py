@@ -15,8 +15,9 @@ dynamics and the student's step together; here a step is the env's dynamics
 (:meth:`MazeEnv._advance`), its auto-reset (:meth:`MazeEnv._restart`) and the policy's
 ``act``, and the batch is stacked once at the end.
 
-The policy protocol: ``act(image, direction, is_init, h, c) -> (embed, h, c, logits,
-action, log_prob)`` on ``[N, ...]`` tensors, as :meth:`MazeActorStep.act`; the key names
+The policy protocol: ``act(image, direction, is_init, h, c, conv) -> (embed, h, c, logits,
+action, log_prob)`` on ``[N, ...]`` tensors, as :meth:`MazeActorStep.act` (``conv``: its
+encoder's ``dense_conv()``, built once per rollout, or ``None``); the key names
 are those of TorchRL's ``LSTMModule`` (``recurrent_state_h`` / ``_c``), read off the
 policy's ``lstm``.
 """
@@ -80,8 +81,10 @@ class MazeRollout:
         root = {k: [] for k in (*_ENV_KEYS, self.init_key, self.h_key, self.c_key, "embed", "features", "logits",
                                 "action", self.log_prob_key)}
         nxt = {k: [] for k in (*_ENV_KEYS, "done", "terminated", "truncated", "reward", self.h_key, self.c_key)}
+        # the encoder's conv matrix once per rollout (the parameters do not change within it)
+        conv = self.actor.encoder.dense_conv() if hasattr(self.actor.encoder, "dense_conv") else None
         for _ in range(steps):
-            embed, h_new, c_new, logits, action, log_prob = self.actor.act(image, direction, is_init, h, c)
+            embed, h_new, c_new, logits, action, log_prob = self.actor.act(image, direction, is_init, h, c, conv)
             for key, value in ((("image", image), ("direction", direction), ("level_id", level_id),
                                 (self.init_key, is_init), (self.h_key, h), (self.c_key, c), ("embed", embed),
                                 ("features", h_new), ("logits", logits), ("action", action),
