@@ -25,6 +25,7 @@ from __future__ import annotations
 import ctypes
 import itertools
 import os
+import queue
 import sys
 import threading
 from concurrent.futures import Future
@@ -109,6 +110,10 @@ def _serve(engine: Engine, num_threads: int, jobs, results, parent_pid: int) -> 
             results.put((job_id, "error", err))
 
 
+#: how often the results thread checks that the child is still alive (seconds)
+_POLL_S = 0.5
+
+
 class ProcessWorker:
     """A child process running an :class:`Engine`'s jobs in submission order.
 
@@ -133,7 +138,12 @@ class ProcessWorker:
     def _listen(self) -> None:
         while True:
             try:
-                msg = self._results.get()
+                msg = self._results.get(timeout=_POLL_S)
+            except queue.Empty:
+                if not self._proc.is_alive():
+                    self._fail_pending()
+                    return
+                continue
             except (EOFError, OSError, ValueError):  # the queue closed at interpreter exit
                 return
             if msg is None:
@@ -146,9 +156,20 @@ class ProcessWorker:
             else:
                 future.set_exception(value)
 
+    def _fail_pending(self) -> None:
+        """The child died (killed, out of memory, an error outside a job): every waiting
+        future gets the error now, so the run stops with it instead of waiting forever."""
+        err = RuntimeError(f"the transition-model worker process died (exit code {self._proc.exitcode}); "
+                           "its pending jobs are lost (a run stopped here resumes from its last checkpoint)")
+        with self._lock:
+            pending, self._futures = self._futures, {}
+        for future in pending.values():
+            if not future.done():
+                future.set_exception(err)
+
     def _send(self, kind: str, *payload) -> Future:
         if not self._proc.is_alive():
-            raise RuntimeError("the transition-model worker process has stopped")
+            raise RuntimeError(f"the transition-model worker process has stopped (exit code {self._proc.exitcode})")
         future: Future = Future()
         with self._lock:
             job_id = next(self._ids)
@@ -186,7 +207,7 @@ class ProcessWorker:
         if self._listener.is_alive():
             self._results.put(None)
             self._listener.join(timeout=5)
-        for queue in (self._jobs, self._results):
-            queue.close()
-            queue.join_thread()
+        for q in (self._jobs, self._results):
+            q.close()
+            q.join_thread()
         resource_sharer.stop(timeout=5)
