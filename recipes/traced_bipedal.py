@@ -24,7 +24,7 @@ from omegaconf import DictConfig
 from traced_rl.eval import evaluate_suite
 from traced_rl.train.bipedal import BIPEDAL_SCHEMA, build_bipedal_run, eval_suite
 from traced_rl.train.checkpoint import load_run_state
-from traced_rl.train.launch import prepare_from_hydra, setup_logging
+from traced_rl.train.launch import prepare_from_hydra, setup_logging, thread_warning
 from traced_rl.train.logging import make_logger
 from traced_rl.train.session import run_session
 
@@ -42,6 +42,8 @@ def main(cfg: DictConfig) -> None:
         return
     config, run_dir = launch.config, launch.run_dir
     torch.set_num_threads(config["threads"])
+    if (warning := thread_warning(config)) is not None:
+        log.warning(warning)
     e = config["eval"]
     with launch.guard():  # a start that fails before writing anything leaves no run dir behind
         suite = eval_suite(config)

@@ -19,7 +19,7 @@ import torch
 from omegaconf import DictConfig
 
 from traced_rl.eval import evaluate_suite
-from traced_rl.train.launch import prepare_from_hydra, setup_logging
+from traced_rl.train.launch import prepare_from_hydra, setup_logging, thread_warning
 from traced_rl.train.logging import log_top_levels, make_logger
 from traced_rl.train.maze import MAZE_SCHEMA, build_maze_run, load_run_state
 from traced_rl.train.session import run_session
@@ -38,6 +38,8 @@ def main(cfg: DictConfig) -> None:
         return
     config, run_dir = launch.config, launch.run_dir
     torch.set_num_threads(config["threads"])
+    if (warning := thread_warning(config)) is not None:
+        log.warning(warning)
     with launch.guard():  # a start that fails before writing anything leaves no run dir behind
         run = build_maze_run(config)
     try:

@@ -190,3 +190,21 @@ def test_a_time_limit_stops_with_a_checkpoint_and_resume_auto_finishes_bit_for_b
     hydra = runs[0] / "hydra"
     assert "resume=auto" in (hydra / "overrides.yaml").read_text()
     assert len([d for d in hydra.iterdir() if d.name.startswith("resume_")]) >= 1
+
+
+def test_threads_that_would_oversubscribe_the_machine_are_warned_about(monkeypatch):
+    import os
+
+    from traced_rl.train.launch import thread_warning
+
+    cfg = recipe_config("traced_maze", "algo=traced", "threads=2")
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
+    assert thread_warning(recipe_config("traced_maze", "threads=1")) is None
+    # TRACED: 2 threads in the main process and 2 in its worker on 2 idle cores
+    assert thread_warning(cfg).startswith("threads=2: this run keeps 4 threads busy (main + transition-model "
+                                          "worker) on 2 CPU cores with a load of 0.0 already")
+    assert thread_warning(recipe_config("traced_maze", "algo=accel", "threads=2")) is None  # 2 on 2 idle cores
+    monkeypatch.setattr(os, "getloadavg", lambda: (1.0, 1.0, 1.0))  # another run beside it
+    assert "keeps 2 threads busy on 2 CPU cores with a load of 1.0" in thread_warning(
+        recipe_config("traced_maze", "algo=accel", "threads=2"))

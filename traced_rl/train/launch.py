@@ -43,11 +43,12 @@ from typing import Any
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
+from traced_rl.curriculum.loop import ALGORITHMS
 from traced_rl.train.checkpoint import read_checkpoint
 from traced_rl.train.schema import ConfigError, Schema, flatten
 
 __all__ = ["Launch", "prepare", "prepare_from_hydra", "CheckConfig", "RESUME_MAY_CHANGE", "latest_run",
-           "setup_logging", "resume_command"]
+           "setup_logging", "resume_command", "thread_warning"]
 
 log = logging.getLogger("traced_rl")
 
@@ -309,6 +310,28 @@ class CheckConfig(Callback):
 
 
 # ----------------------------------------------------------------------------- the console
+def thread_warning(config: Mapping) -> str | None:
+    """A warning when ``threads`` > 1 would oversubscribe this machine, else ``None``.
+
+    The run's busy threads are ``threads`` in the main process, and as many again in the
+    transition-model worker when it is a process (TRACED, ACCEL+ATPL); the cores are the ones
+    this process may use, and what else keeps them busy is the 1-minute load average. On the
+    2-core VMs two runs side by side with ``threads=2`` each took 41 s per update instead of
+    3.4-4.3 s with one thread each (docs/benchmarks.md), so this is worth saying."""
+    threads = int(config["threads"])
+    if threads <= 1:
+        return None
+    worker = bool(ALGORITHMS[config["algo"]].alpha) and config["scores"].get("atpl_background") == "process"
+    busy = threads * (2 if worker else 1)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
+    if busy + load <= cores + 0.5:
+        return None
+    return (f"threads={threads}: this run keeps {busy} threads busy{' (main + transition-model worker)' if worker else ''}"
+            f" on {cores} CPU cores with a load of {load:.1f} already; oversubscribed, torch's threads wait for each "
+            f"other (two 2-thread runs on 2 cores: 12x slower per update, docs/benchmarks.md). threads=1 is faster here")
+
+
 def setup_logging() -> None:
     """What the console shows also goes to the run's log file (Hydra's job logging): our
     messages and warnings; TorchRL's own lines lose their colour codes and, unless
