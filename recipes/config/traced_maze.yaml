@@ -10,7 +10,7 @@ device: cpu
 threads: 1            # torch intra-op threads; 1 is fastest on 2-core machines
 precision: fp32       # fp32 | bf16: the student's big matmuls and the transition model in bfloat16 (CPUs with AMX, GPUs)
 resume: null          # a run dir to continue with its stored config (only updates, eval, logger,
-                      # checkpoint, threads, device, time_limit_minutes may change), or auto: the run
+                      # checkpoint, threads, device, time_limit_minutes, collector.fused may change), or auto: the run
                       # in hydra.run.dir if it has a checkpoint, else the latest of this algo and seed
 time_limit_minutes: 0 # finish the cycle, checkpoint and exit 0 once this much wall time has passed
                       # (the next cycle would end past it); 0 = no limit
