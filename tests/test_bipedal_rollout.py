@@ -11,6 +11,7 @@ from tensordict import TensorDict
 from torchrl.envs import StepCounter, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from tests.rollouts import PoolSource, assert_same
 from traced_rl.agents.bipedal import BipedalActorStep, make_bipedal_agent
 from traced_rl.envs.bipedal import BipedalLevelEnv, FullGenerator
 from traced_rl.envs.bipedal.rollout import BipedalRollout
@@ -19,19 +20,6 @@ from traced_rl.envs.level_source import use_level_source
 from traced_rl.envs.transforms import ReturnScaling
 
 pytestmark = pytest.mark.usefixtures("one_thread")
-
-
-class PoolSource:
-    """Draws levels from a fixed pool with its own generator (ids = pool index + 100)."""
-
-    def __init__(self, levels, seed: int):
-        self.levels, self.gen = levels, torch.Generator().manual_seed(seed)
-        self.draws = 0
-
-    def draw(self, n: int):
-        idx = torch.randint(0, self.levels.shape[0], (n,), generator=self.gen)
-        self.draws += n
-        return self.levels[idx], idx + 100
 
 
 # ----------------------------------------------------------------------------- the walker
@@ -134,16 +122,6 @@ def both(num_envs=3, max_steps=60, steps=150, scaling=True, source_seed=None, fr
                                                auto_reset=False))
         results.append((batches, env_state(env), torch.get_rng_state(), source.draws if source else 0))
     return results
-
-
-def assert_same(a, b):
-    keys_a = set(a.keys(include_nested=True, leaves_only=True))
-    assert keys_a == set(b.keys(include_nested=True, leaves_only=True))
-    assert a.batch_size == b.batch_size and a.names == b.names
-    for key in keys_a:
-        x, y = a.get(key), b.get(key)
-        assert x.dtype == y.dtype and x.shape == y.shape, key
-        assert torch.equal(x, y), key
 
 
 @pytest.mark.parametrize("scaling", [False, True])

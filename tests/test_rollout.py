@@ -9,23 +9,11 @@ from tensordict import TensorDictBase
 from torchrl.envs import Compose, InitTracker, StepCounter, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from tests.rollouts import PoolSource, assert_same
 from traced_rl.agents.maze import MazeAgentConfig, make_maze_agent
 from traced_rl.envs.level_source import use_level_source
 from traced_rl.envs.maze import ClutterGenerator, MazeEnv
 from traced_rl.envs.maze.rollout import MazeRollout
-
-
-class PoolSource:
-    """Draws levels from a fixed pool with its own generator (ids = pool index + 100)."""
-
-    def __init__(self, levels, seed: int):
-        self.levels, self.gen = levels, torch.Generator().manual_seed(seed)
-        self.draws = 0
-
-    def draw(self, n: int):
-        idx = torch.randint(0, self.levels.shape[0], (n,), generator=self.gen)
-        self.draws += n
-        return self.levels[idx], idx + 100
 
 
 def make(num_envs: int, max_steps: int, randomize: bool, seed: int = 0):
@@ -59,16 +47,6 @@ def both(num_envs=6, max_steps=7, steps=40, randomize=False, source_seed=None, m
                                     auto_reset=False)
         results.append((batch, env_state(env), torch.get_rng_state(), source.draws if source else 0))
     return results
-
-
-def assert_same(a, b):
-    keys_a = set(a.keys(include_nested=True, leaves_only=True))
-    assert keys_a == set(b.keys(include_nested=True, leaves_only=True))
-    assert a.batch_size == b.batch_size and a.names == b.names
-    for key in keys_a:
-        x, y = a.get(key), b.get(key)
-        assert x.dtype == y.dtype and x.shape == y.shape, key
-        assert torch.equal(x, y), key
 
 
 @pytest.mark.parametrize("randomize", [False, True])
