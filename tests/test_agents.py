@@ -140,7 +140,7 @@ def test_reset_lstm_with_bfloat16_matmuls_stays_close_to_float32():
     out = {}
     for low in (None, torch.bfloat16):
         y, c = reset_lstm(lstm, x, h0, c0, reset, low)
-        out[low] = (y, c, torch.autograd.grad((y * weight).sum(), [x, *lstm.parameters()]))
+        out[low] = (y.detach(), c, torch.autograd.grad((y * weight).sum(), [x, *lstm.parameters()]))
     (y32, c32, g32), (y16, c16, g16) = out[None], out[torch.bfloat16]
     assert y16.dtype == c16.dtype == torch.float32 and all(g.dtype == torch.float32 for g in g16)
     assert torch.allclose(c16, c32, atol=2e-2 * float(c32.abs().max()))
