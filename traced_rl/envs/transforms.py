@@ -102,13 +102,62 @@ class ReturnScaling(Transform):
         scaled = reward.to(self.ret_var.dtype) / torch.sqrt(self.ret_var + self.eps)
         return scaled.clamp(-self.clip, self.clip).to(reward.dtype)
 
+    def _check_returns(self, shape: torch.Size, device: torch.device) -> None:
+        """The running returns for one step's rewards of ``shape`` (made on the first step)."""
+        if self.returns.shape != shape:
+            if self.returns.numel():
+                raise ValueError(f"reward shape changed from {tuple(self.returns.shape)} to {tuple(shape)}")
+            self.returns = torch.zeros(shape, dtype=self.ret_mean.dtype, device=device)
+
+    @torch.no_grad()
+    def scale_rollout(self, reward: torch.Tensor, done: torch.Tensor) -> torch.Tensor:
+        """:meth:`_step` for every step of a rollout, after it: ``reward`` and
+        ``done`` ``[N, T, 1]`` -> the scaled rewards ``[N, T, 1]``; the scaling's state ends as
+        after ``T`` calls of ``_step``.
+
+        For a rollout loop that reads no scaled reward (:class:`~traced_rl.envs.bipedal.rollout.BipedalRollout`)
+        the ``T`` updates can run at the end,
+        with the same double-precision operations in the same order: the running returns and
+        the scalar statistics (``update_stats``' ``delta``, ``total``, ``m2``) in Python floats
+        (IEEE doubles, as the 0-dim float64 tensors), the batch mean and variance of each
+        step's returns with torch's own reductions on the same ``[N]`` values, and the
+        division, clamp and cast elementwise over the whole batch.
+        """
+        s = self
+        n, steps = reward.shape[:2]
+        shape = reward.shape[:1] + reward.shape[2:]  # one step's reward, [N, 1]
+        self._check_returns(shape, reward.device)
+        f64, gamma, b = s.ret_mean.dtype, s.gamma, shape.numel()
+        r64 = reward.to(f64)
+        rows = r64.reshape(n, steps, -1).transpose(0, 1).reshape(steps, -1).tolist()  # [T][N * R]
+        per = b // n
+        ends = done.reshape(n, steps, -1).any(-1).transpose(0, 1).tolist()  # [T][N]
+        ret = s.returns.reshape(-1).tolist()
+        mean, var, count = s.ret_mean.item(), s.ret_var.item(), s.ret_count.item()
+        std = []
+        for row, ended in zip(rows, ends, strict=True):
+            ret = [x * gamma + r for x, r in zip(ret, row, strict=True)]
+            if not s.frozen:
+                x = torch.tensor(ret, dtype=f64)
+                batch_mean, batch_var = x.mean().item(), x.var(correction=0).item()
+                delta = batch_mean - mean
+                total = count + b
+                m2 = var * count + batch_var * b + delta * delta * count * b / total
+                mean = mean + delta * b / total
+                var = m2 / total
+                count = total
+            std.append(math.sqrt(var + s.eps))
+            if any(ended):
+                ret = [0.0 if ended[i // per] else x for i, x in enumerate(ret)]
+        s.returns = torch.tensor(ret, dtype=f64).reshape(shape)
+        s.ret_mean.fill_(mean), s.ret_var.fill_(var), s.ret_count.fill_(count)
+        divisor = torch.tensor(std, dtype=f64).reshape(1, steps, *([1] * (reward.dim() - 2)))
+        return (r64 / divisor).clamp(-s.clip, s.clip).to(reward.dtype)
+
     # --------------------------------------------------------------------------- env hooks
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         reward = next_tensordict.get(self.in_key)
-        if self.returns.shape != reward.shape:
-            if self.returns.numel():
-                raise ValueError(f"reward shape changed from {tuple(self.returns.shape)} to {tuple(reward.shape)}")
-            self.returns = torch.zeros(reward.shape, dtype=self.ret_mean.dtype, device=reward.device)
+        self._check_returns(reward.shape, reward.device)
         returns = self.returns * self.gamma + reward.to(self.returns.dtype)
         if not self.frozen:
             self.update_stats(returns)

@@ -255,11 +255,8 @@ class BipedalLevelEnv(EnvBase):
             self._restart(slots)  # an auto-reset: a level-source draw or the slot's own level
         else:
             self._start_episodes(slots)
-        return self._output(False, *self._no_done())
-
-    def _no_done(self) -> tuple[np.ndarray, np.ndarray]:
         zeros = np.zeros((self.num_envs, 1), dtype=bool)
-        return zeros, zeros.copy()
+        return self._output(False, zeros, zeros.copy())
 
     def _restart(self, slots: torch.Tensor) -> None:
         """What a reset with ``"_reset"`` (an auto-reset) does to the ended ``slots``
@@ -271,7 +268,6 @@ class BipedalLevelEnv(EnvBase):
             self._load(slots, levels, level_ids)
             self._default_levels = False
         self._start_episodes(slots)
-
 
     def step(self, tensordict: TensorDictBase) -> TensorDictBase:
         """:meth:`EnvBase.step` with the same result, minus its generic post-processing.
@@ -308,11 +304,8 @@ class BipedalLevelEnv(EnvBase):
         obs, reward, term = st.obs, st.reward, st.terminated
         # each slot gets its raw action as 4 Python floats; the walker takes sign() and
         # clip(|a|, 0, 1) itself, exactly as gymnasium's step for a numpy row
-        if self.gymnasium_step:
-            for i, (walker, a) in enumerate(zip(self._walkers, actions, strict=True)):
-                obs[i], reward[i, 0], term[i, 0], _, _ = walker.step(a)
-        else:
-            for i, (walker, a) in enumerate(zip(self._walkers, actions, strict=True)):
-                obs[i], reward[i, 0], term[i, 0], _, _ = walker.step_floats(a)
+        step = "step" if self.gymnasium_step else "step_floats"
+        for i, (walker, a) in enumerate(zip(self._walkers, actions, strict=True)):
+            obs[i], reward[i, 0], term[i, 0], _, _ = getattr(walker, step)(a)
         st.steps += 1
         return (st.steps >= self.max_steps)[:, None]

@@ -16,7 +16,7 @@ with gymnasium's physics; here a step is the actor's :class:`~traced_rl.agents.b
 the walkers (:meth:`BipedalLevelEnv._advance`) and the auto-reset of the ended slots
 (:meth:`BipedalLevelEnv._restart`); the batch is stacked once at the end, and the return
 scaling (which nothing in the loop reads) runs over it then, with the same operations in
-the same order (:meth:`BipedalRollout._scale_all`).
+the same order (:meth:`ReturnScaling.scale_rollout`).
 
 Under any other exploration type (``DETERMINISTIC`` evaluation) it calls ``env.rollout``
 with ``agent.actor`` itself. ``ParallelEnv`` (``env.workers > 0``) and non-CPU envs are not
@@ -24,8 +24,6 @@ supported (``ValueError``): the recipe keeps TorchRL's path for them.
 """
 
 from __future__ import annotations
-
-import math
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -77,52 +75,6 @@ class BipedalRollout:
             raise ValueError(f"BipedalRollout needs an actor writing loc, scale, action, {self.log_prob_key}; "
                              f"got {list(agent.actor.out_keys)}")
 
-    def _scale_all(self, reward: torch.Tensor, done: torch.Tensor) -> torch.Tensor:
-        """:meth:`ReturnScaling._step` for every step of a rollout, after it: ``reward`` and
-        ``done`` ``[N, T, 1]`` -> the scaled rewards ``[N, T, 1]``; the scaling's state ends as
-        after ``T`` calls of ``_step``.
-
-        Nothing in the rollout reads a scaled reward, so the ``T`` updates can run at the end,
-        with the same double-precision operations in the same order: the running returns and
-        the scalar statistics (``update_stats``' ``delta``, ``total``, ``m2``) in Python floats
-        (IEEE doubles, as the 0-dim float64 tensors), the batch mean and variance of each
-        step's returns with torch's own reductions on the same ``[N]`` values, and the
-        division, clamp and cast elementwise over the whole batch.
-        """
-        s = self.scaling
-        n, steps = reward.shape[:2]
-        shape = reward.shape[:1] + reward.shape[2:]  # one step's reward, [N, 1]
-        if s.returns.shape != shape:
-            if s.returns.numel():
-                raise ValueError(f"reward shape changed from {tuple(s.returns.shape)} to {tuple(shape)}")
-            s.returns = torch.zeros(shape, dtype=s.ret_mean.dtype, device=reward.device)
-        f64, gamma, b = s.ret_mean.dtype, s.gamma, shape.numel()
-        r64 = reward.to(f64)
-        rows = r64.reshape(n, steps, -1).transpose(0, 1).reshape(steps, -1).tolist()  # [T][N * R]
-        per = b // n
-        ends = done.reshape(n, steps, -1).any(-1).transpose(0, 1).tolist()  # [T][N]
-        ret = s.returns.reshape(-1).tolist()
-        mean, var, count = s.ret_mean.item(), s.ret_var.item(), s.ret_count.item()
-        std = []
-        for row, ended in zip(rows, ends, strict=True):
-            ret = [x * gamma + r for x, r in zip(ret, row, strict=True)]
-            if not s.frozen:
-                x = torch.tensor(ret, dtype=f64)
-                batch_mean, batch_var = x.mean().item(), x.var(correction=0).item()
-                delta = batch_mean - mean
-                total = count + b
-                m2 = var * count + batch_var * b + delta * delta * count * b / total
-                mean = mean + delta * b / total
-                var = m2 / total
-                count = total
-            std.append(math.sqrt(var + s.eps))
-            if any(ended):
-                ret = [0.0 if ended[i // per] else x for i, x in enumerate(ret)]
-        s.returns = torch.tensor(ret, dtype=f64).reshape(shape)
-        s.ret_mean.fill_(mean), s.ret_var.fill_(var), s.ret_count.fill_(count)
-        divisor = torch.tensor(std, dtype=f64).reshape(1, steps, *([1] * (reward.dim() - 2)))
-        return (r64 / divisor).clamp(-s.clip, s.clip).to(reward.dtype)
-
     def __call__(self, steps: int, tensordict: TensorDictBase) -> TensorDictBase:
         """``tensordict``: the env's reset output ``[N]``; returns the ``[N, steps]`` batch."""
         if steps < 1:
@@ -171,14 +123,14 @@ class BipedalRollout:
                 # root entries are the reset's (ReturnScaling: return and raw reward 0)
                 base._restart(reset.nonzero().squeeze(-1))
                 obs, level_id = torch.from_numpy(st.obs.copy()), st.level_ids.clone()
-                if scaling is not None:  # (the slots' running returns restart in _scale_all)
+                if scaling is not None:  # (the slots' running returns restart in scale_rollout)
                     raw = torch.where(done, 0.0, raw)
         size = torch.Size([n, steps])
         false = torch.zeros(n, steps, 1, dtype=torch.bool)
         source = {k: torch.stack(v, 1) for k, v in root.items()}
         next_td = {k: torch.stack(v, 1) for k, v in nxt.items() if k != "reward" or scaling is None}
         if scaling is not None:
-            next_td["reward"] = self._scale_all(next_td["reward_raw"], next_td["done"])
+            next_td["reward"] = scaling.scale_rollout(next_td["reward_raw"], next_td["done"])
         source.update(done=false, terminated=false.clone(), truncated=false.clone())
         out = TensorDict._new_unsafe(source, batch_size=size)
         out.set("next", TensorDict._new_unsafe(next_td, batch_size=size))

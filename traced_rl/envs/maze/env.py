@@ -359,14 +359,10 @@ class MazeEnv(EnvBase):
             self._default_levels = False
         elif level_ids is not None:
             raise ValueError("level_ids given without levels")
-        elif mask is not None and self.level_source is not None and slots.numel():
-            # an auto-reset under a level source: the ended slots load freshly drawn levels
-            self._restart(slots)
-            return self._reset_output()
-        self._start_episodes(slots)
-        return self._reset_output()
-
-    def _reset_output(self) -> TensorDictBase:
+        if mask is not None and levels is None and slots.numel():
+            self._restart(slots)  # an auto-reset: a level-source draw or the slot's own level
+        else:
+            self._start_episodes(slots)
         zeros = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)
         return self._output(None, zeros, zeros.clone())
 
