@@ -1,9 +1,9 @@
-"""Seconds per PPO update of a recipe (paper config), ACCEL vs TRACED, same run.
+"""Seconds per PPO update of a recipe (paper config), ACCEL vs TRACED (or any ``algo``), same run.
 
 ``--domain maze`` (default): the maze recipe, 16 envs x 256 steps; ``--domain bipedal``:
 the BipedalWalker recipe, 4 envs x 2048 steps (``--workers`` as its ``env.workers``).
-The buffer is pre-filled with random-scored new levels, so the timing is the steady state
-of the curriculum (replay + PPO update + children, and the exploration cycles between
+The buffer (where the algorithm has one) is pre-filled with random-scored new levels, so the
+timing is the steady state of the curriculum (replay + PPO update + children, and the exploration cycles between
 updates) rather than the warm-up, which has no PPO updates at all. Env steps/s counts every
 student step (replay, children and exploration rollouts).
 
@@ -45,8 +45,12 @@ def seconds_per_update(algo: str, updates: int, warmup: int, overrides: dict,
         cfg[group].update(values)
     run = build(cfg)
     buf = run.buffer
-    gen = torch.Generator().manual_seed(0)
-    buf.insert_batch(run.generator.sample(buf.capacity), torch.rand(buf.capacity, generator=gen))
+    if buf is not None:  # SFL and PAIRED have no level buffer: their teacher is timed as it runs
+        gen = torch.Generator().manual_seed(0)
+        n = buf.capacity
+        # CENIE's buffer ranks novelty too (a per-slot extra beside the score)
+        extras = {"novelty": torch.rand(n, generator=gen)} if buf.config.novelty_weight > 0 else None
+        buf.insert_batch(run.generator.sample(n), torch.rand(n, generator=gen), extras)
     cuda = torch.device(cfg["device"]).type == "cuda"
     while run.ppo.num_updates < warmup:
         run.loop.cycle()
