@@ -2,10 +2,12 @@
 
 ``--domain maze`` (default): the maze recipe, 16 envs x 256 steps; ``--domain bipedal``:
 the BipedalWalker recipe, 4 envs x 2048 steps (``--workers`` as its ``env.workers``).
-The buffer (where the algorithm has one) is pre-filled with random-scored new levels, so the
-timing is the steady state of the curriculum (replay + PPO update + children, and the exploration cycles between
-updates) rather than the warm-up, which has no PPO updates at all. Env steps/s counts every
-student step (replay, children and exploration rollouts).
+The buffer (where the algorithm has one) is pre-filled with random-scored new levels, so
+the timing is the steady state of the curriculum (replay + PPO update + children, and the
+exploration cycles between updates) rather than the warm-up, which has no PPO updates at
+all. Env steps/s counts every student step (replay, children and exploration rollouts);
+SFL's pool refresh (every ``sfl.interval`` updates) falls in the timed updates only if one
+is due there.
 
     python benchmarks/train_speed.py [--updates 20] [--algos accel traced] [--threads 1] [--device cpu]
     python benchmarks/train_speed.py --domain bipedal --updates 3 --warmup 1 [--override collector.fused=false]
