@@ -254,6 +254,18 @@ def test_report_of_a_table_whose_runs_are_gone(tmp_path):
     line = next(x for x in text.splitlines() if x.startswith("| SimpleCrossing"))
     assert line == "| SimpleCrossing | **1.00 ± 0.00** | <u>0.75 ± 0.25</u> | 0.25 ± 0.25 |"  # TRACED, ACCEL, DR
     assert "run dirs not found" in text and "aggregates_10.png" in text
+    assert "**One seed**" not in text  # two seeds each: the intervals are real
+
+
+def test_report_says_when_one_seed_makes_the_intervals_points(tmp_path):
+    rows = synthetic_rows({("accel", 0, "SimpleCrossing"): [1, 0], ("accel", 0, "FourRooms"): [0, 0],
+                           ("traced", 0, "SimpleCrossing"): [1, 1], ("traced", 1, "SimpleCrossing"): [0, 1],
+                           ("traced", 0, "FourRooms"): [1, 0], ("traced", 1, "FourRooms"): [0, 0]})
+    text = make_report([write(rows, tmp_path / "r.csv")], tmp_path / "report", reps=50, wandb="off").read_text()
+    agg = text.split("## Aggregates at 10 PPO updates")[1].split("##")[0]
+    assert "**One seed** (ACCEL): the bootstrap resamples seeds within each env" in agg
+    accel = next(x for x in agg.splitlines() if x.startswith("| ACCEL"))
+    assert "| 0.250 [0.250, 0.250] |" in accel  # mean of (0.5, 0.0): a point, as the note says
 
 
 def fake_run(path: Path, scalars: dict[str, str]) -> Path:

@@ -180,7 +180,13 @@ def _aggregates(rep: _Report, rows: Sequence[dict], domain: Domain, *, reps: int
                 rep.summary[f"aggregate/{ckpt}/{algo}/{m}_ci_high"] = hi
         rep.add(f"## Aggregates at {ckpt} PPO updates", "",
                 f"rliable aggregates of the per-env {what} over seeds x envs, 95% stratified-bootstrap CIs "
-                f"({reps} resamples); optimality gap: lower is better.", "", aggregate_markdown(table), "")
+                f"({reps} resamples); optimality gap: lower is better.", "")
+        single = [figures.algo_style(a)[0] for a in algo_order(scores) if len(scores[a]) == 1]
+        if single:  # the bootstrap resamples seeds within each env: one seed has nothing to resample
+            rep.add(f"**One seed** ({', '.join(single)}): the bootstrap resamples seeds within each env, "
+                    "so these intervals are single points, not a measure of certainty; they widen once "
+                    "more seeds are evaluated.", "")
+        rep.add(aggregate_markdown(table), "")
         rep.figure(f"aggregates_{ckpt}", figures.plot_intervals(
             table, rep.out / f"aggregates_{ckpt}.png", metrics=METRICS, names=[METRIC_NAMES[m] for m in METRICS],
             xlabel="solved rate" if domain.aggregate_value == "solved" else what), "aggregate intervals")
