@@ -181,7 +181,8 @@ def _aggregates(rep: _Report, rows: Sequence[dict], domain: Domain, *, reps: int
         rep.add(f"## Aggregates at {ckpt} PPO updates", "",
                 f"rliable aggregates of the per-env {what} over seeds x envs, 95% stratified-bootstrap CIs "
                 f"({reps} resamples); optimality gap: lower is better.", "")
-        single = [figures.algo_style(a)[0] for a in algo_order(scores) if len(scores[a]) == 1]
+        algos = algo_order(scores)
+        single = [figures.algo_style(a)[0] for a in algos if len(scores[a]) == 1]
         if single:  # the bootstrap resamples seeds within each env: one seed has nothing to resample
             rep.add(f"**One seed** ({', '.join(single)}): the bootstrap resamples seeds within each env, "
                     "so these intervals are single points, not a measure of certainty; they widen once "
@@ -190,7 +191,6 @@ def _aggregates(rep: _Report, rows: Sequence[dict], domain: Domain, *, reps: int
         rep.figure(f"aggregates_{ckpt}", figures.plot_intervals(
             table, rep.out / f"aggregates_{ckpt}.png", metrics=METRICS, names=[METRIC_NAMES[m] for m in METRICS],
             xlabel="solved rate" if domain.aggregate_value == "solved" else what), "aggregate intervals")
-        algos = algo_order(scores)
         pairs = [(a, b) for i, a in enumerate(algos) for b in algos[i + 1:]]
         if pairs:
             body = []
