@@ -17,20 +17,25 @@ from traced_rl.envs.maze import (
     EmptyRoomGenerator,
     MazeEditor,
     MazeEnv,
+    MazeLevel,
 )
 from traced_rl.scoring import ImageTransitionModel, RegretScore, TransitionPredictionLoss
 from traced_rl.scoring.novelty import NoveltyScore
 
 
-def make_loop(algo: str, preset: str = "paper", seed: int = 0, capacity: int = 8) -> UEDLoop:
+def make_loop(algo: str, preset: str = "paper", seed: int = 0, capacity: int = 8, *, reject_unsolvable: bool = False,
+              generator=None, editor=None) -> UEDLoop:
     torch.manual_seed(seed)
     spec = ALGORITHMS[algo]
     agent = make_maze_agent(MazeAgentConfig(hidden_size=32, heads=(16,)))
     env = TransformedEnv(MazeEnv(4, 9, max_steps=12, seed=seed), Compose(InitTracker(), agent.primer()))
     gen = ClutterGenerator(9, max_walls=10, seed=seed + 1) if spec.generator == "clutter" \
         else EmptyRoomGenerator(9, seed=seed + 1)
+    gen = gen if generator is None else generator
     buf = LevelBuffer(capacity=capacity, beta=spec.beta, novelty_weight=0.5 if spec.novelty else 0.0, preset=preset,
-                      seed=seed + 2) if spec.buffer else None
+                      reject_unsolvable=reject_unsolvable, seed=seed + 2) if spec.buffer else None
+    if spec.editor and editor is None:
+        editor = MazeEditor(seed=seed + 3)
     atpl = TransitionPredictionLoss(ImageTransitionModel()) if spec.alpha else None
     novelty = NoveltyScore(num_actions=NUM_ACTIONS, components=2, pairs_per_level=16) if spec.novelty else None
     teacher = None
@@ -38,7 +43,7 @@ def make_loop(algo: str, preset: str = "paper", seed: int = 0, capacity: int = 8
         teacher = LearnabilityPool(gen, lambda lv, s: (torch.full((lv.shape[0],), 0.5), 7), pool=8, keep=4,
                                    interval=3, seed=seed + 4)
     return UEDLoop(env, agent.actor, PPO(agent.actor, agent.critic, PPOConfig(epochs=1)), algo=algo,
-                   generator=gen, editor=MazeEditor(seed=seed + 3) if spec.editor else None, buffer=buf,
+                   generator=gen, editor=editor, buffer=buf,
                    regret=RegretScore("pvl", atpl, alpha=spec.alpha, novelty=novelty), rollout_length=16,
                    num_parents=2, teacher=teacher)
 
@@ -133,3 +138,64 @@ def test_explained_variance_by_hand():
     assert explained_variance(torch.full((4,), 2.5), target) == pytest.approx(0.0)
     # residual [1, 0, 1, 0] - var 1/3 over var(target) 5/3
     assert explained_variance(target - torch.tensor([1.0, 0.0, 1.0, 0.0]), target) == pytest.approx(0.8)
+
+
+def _walled_in(n: int, size: int = 9) -> MazeLevel:
+    """Empty rooms whose far-corner goal has both open neighbours walled: unsolvable."""
+    levels = MazeLevel.empty(size, batch_size=(n,))
+    levels.walls[:, size - 2, size - 3] = True
+    levels.walls[:, size - 3, size - 2] = True
+    return levels
+
+
+class _OddRowsWalledIn:
+    """New levels: empty rooms (solvable) in even rows, walled-in goals in odd rows."""
+
+    def sample(self, n: int) -> MazeLevel:
+        levels = MazeLevel.empty(9, batch_size=(n,))
+        levels.walls[1::2] = _walled_in(n).walls[1::2]
+        return levels
+
+
+class _WallInEditor:
+    """Every child is unsolvable."""
+
+    def mutate(self, levels: MazeLevel) -> MazeLevel:
+        return _walled_in(levels.shape[0])
+
+
+@pytest.mark.parametrize("reject", [False, True])
+def test_reject_unsolvable_keeps_unsolvable_new_levels_out_of_the_buffer(reject):
+    loop = make_loop("plr", capacity=64, reject_unsolvable=reject, generator=_OddRowsWalledIn())
+    metrics = [m for m in run(loop, 4) if "teacher/new_levels" in m]
+    buf = loop.buffer
+    solvable = buf.sampler.extras["solvable"][buf.sampler.valid].bool()
+    assert len(metrics) == loop.counters.new_cycles == 4  # capacity 64: never warm enough to replay
+    if reject:  # rows 1 and 3 of the 4 are walled in: played and scored, not admitted
+        assert bool(solvable.all()) and len(buf) == 2 * 4
+        assert [m["teacher/unsolvable_rejected"] for m in metrics] == [2.0] * 4
+        assert loop.counters.unsolvable_rejected == 8
+    else:
+        assert int((~solvable).sum()) == 8 and len(buf) == 16
+        assert loop.counters.unsolvable_rejected == 0
+    assert all(m["teacher/new_levels"] == 4 for m in metrics)
+
+
+@pytest.mark.parametrize("preset", ["paper", "reference"])
+def test_reject_unsolvable_leaves_the_parents_when_every_child_is_unsolvable(preset):
+    loop = make_loop("accel", preset=preset, capacity=8, reject_unsolvable=True, editor=_WallInEditor())
+    edits = [m for m in run(loop, 12) if "teacher/children" in m]
+    buf = loop.buffer
+    assert edits and loop.counters.edit_cycles == len(edits)
+    for m in edits:  # every child played and scored, none placed
+        assert m["teacher/children"] > 0 and m["teacher/unsolvable_rejected"] == m["teacher/children"]
+        assert m["teacher/children_placed"] == 0 and m["level_buffer/children_admitted"] == 0
+    assert buf.counters["replaced"] == 0
+    blocks = buf.sampler.extras["num_blocks"][buf.sampler.valid]
+    assert float(blocks.max()) == 0  # only the generator's empty rooms
+    assert loop.counters.unsolvable_rejected == sum(m["teacher/children"] for m in edits)
+
+
+def test_reject_unsolvable_must_be_a_bool():
+    with pytest.raises(ValueError, match="reject_unsolvable must be a bool, got 'yes'"):
+        LevelBuffer(capacity=4, reject_unsolvable="yes")

@@ -120,6 +120,17 @@ def test_preset_decides_heads_bootstrap_and_score_reduction(preset, heads, boots
         build_maze_run(tiny_config("algo=accel", "preset=official"))
 
 
+def test_reject_unsolvable_is_off_by_default_and_reaches_the_buffer():
+    from traced_rl.train.maze import build_maze_run
+
+    assert tiny_config()["level_buffer"]["reject_unsolvable"] is False  # as the official maze scripts
+    run = build_maze_run(tiny_config("algo=accel", "level_buffer.reject_unsolvable=true"))
+    assert run.buffer.config.reject_unsolvable is True
+    run.close()
+    with pytest.raises(ValueError, match="level_buffer.reject_unsolvable"):
+        build_maze_run(tiny_config("algo=accel", "level_buffer.reject_unsolvable=3"))
+
+
 def test_the_default_preset_is_reference():
     assert tiny_config()["preset"] == "reference"
     assert recipe_config("traced_bipedal")["preset"] == "reference"

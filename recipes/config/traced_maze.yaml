@@ -57,6 +57,9 @@ level_buffer:
   num_parents: 4
   replay_draws: null  # episode (a new buffer draw at every episode end) | rollout (one level per slot
                       # and replay rollout); null: reference episode, paper rollout
+  reject_unsolvable: false  # keep new levels and children whose goal is unreachable out of the buffer
+                      # (they are still played); the official code's --reject_unsolvable_seeds, off in
+                      # both presets as in its maze scripts
 
 scores:
   value_score: pvl    # pvl | maxmc | value_l1 | entropy

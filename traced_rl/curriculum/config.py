@@ -15,6 +15,10 @@ spec section behind each.
 | ``rank_over`` | ``occupied`` slots | ``all`` slots, empty ones with score 0 (spec §1.5) |
 | ``replay_draws`` | ``rollout``: one level per slot and replay rollout (Alg. 1) | ``episode``: a new draw at every episode end (spec §3.1) |
 | ``insert_staleness`` | ``zero`` | ``observed``: draws counter − the level's observation stamp (spec §1.5) |
+
+One more switch is off in both: ``reject_unsolvable`` keeps new levels and children whose goal
+is unreachable out of the buffer (the official code's ``--reject_unsolvable_seeds``, off in its
+TRACED and ACCEL maze scripts, spec §3.2).
 """
 
 from __future__ import annotations
@@ -58,6 +62,8 @@ class CurriculumConfig:
         novelty_weight: ψ, the share of the rank part ranked by novelty instead (CENIE; 0: none).
         replay_prob: p, the replay probability once the buffer is warm.
         min_fill: buffer fill fraction before any replay (0.5 in the official code).
+        reject_unsolvable: never admit a level that cannot be solved (new levels and children
+            are still played and scored; levels need an ``is_solvable()``, as the maze's).
         preset: ``"paper"`` or ``"reference"``; fills the switches left as ``None``.
     """
 
@@ -68,6 +74,7 @@ class CurriculumConfig:
     novelty_weight: float = 0.0
     replay_prob: float = 0.8
     min_fill: float = 0.5
+    reject_unsolvable: bool = False
     preset: str = "paper"
     colearnability: str | None = None
     replay_schedule: str | None = None
@@ -96,6 +103,8 @@ class CurriculumConfig:
             value = getattr(self, name)
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {value!r}")
+        if not isinstance(self.reject_unsolvable, bool):
+            raise ValueError(f"reject_unsolvable must be a bool, got {self.reject_unsolvable!r}")
         if not math.isfinite(self.beta):
             raise ValueError(f"beta must be finite, got {self.beta!r}")
 

@@ -102,6 +102,7 @@ class LoopCounters:
     replay_cycles: int = 0
     edit_cycles: int = 0
     env_steps: int = 0
+    unsolvable_rejected: int = 0  # new levels and children kept out by ``reject_unsolvable``
 
 
 class UEDLoop:
@@ -266,11 +267,14 @@ class UEDLoop:
         with self._timed("score"):
             scores = self.regret(batch, rollout_kind="new")
         rows = self._scored_rows(scores)
+        keep = self._admissible(levels[rows])
+        rows, scores = rows[keep], scores[keep]
         before = self.buffer.counters["inserted"]
         slots = self.buffer.insert_batch(levels[rows], scores["score"], self._extras(scores), kind="new",
                                          observed=observed[rows])
         self.counters.new_cycles += 1
-        return {"teacher/new_levels": float(rows.numel()), "teacher/inserted": float((slots >= 0).sum()),
+        return {"teacher/new_levels": float(keep.numel()), "teacher/inserted": float((slots >= 0).sum()),
+                "teacher/unsolvable_rejected": float((~keep).sum()),
                 "level_buffer/newcomers_admitted": float(self.buffer.counters["inserted"] - before)}
 
     def _replay_cycle(self) -> dict[str, float]:
@@ -336,14 +340,31 @@ class UEDLoop:
         with self._timed("score"):
             cscores = self.regret(cbatch, rollout_kind="edit")
         which = self._scored_rows(cscores)  # child index (replace) or env row (compete)
+        keep = self._admissible(children[which])  # a rejected child leaves its parent in place
+        scored_children = which.numel()
+        which, cscores = which[keep], cscores[keep]
         if buf.config.children == "replace":
             placed = buf.replace_batch(parents[which], children[which], cscores["score"], self._extras(cscores))
         else:
             placed = buf.insert_batch(children[which], cscores["score"], self._extras(cscores), kind="edit",
                                       observed=observed[which])
         self.counters.edit_cycles += 1
-        return {"teacher/children": float(which.numel()), "teacher/children_placed": float((placed >= 0).sum()),
+        return {"teacher/children": float(scored_children), "teacher/children_placed": float((placed >= 0).sum()),
+                "teacher/unsolvable_rejected": float((~keep).sum()),
                 "level_buffer/children_admitted": float(buf.counters["inserted"] + buf.counters["replaced"] - before)}
+
+    def _admissible(self, levels) -> torch.Tensor:
+        """``bool[B]``: which of ``levels`` may enter the buffer (all, unless the buffer's
+        ``reject_unsolvable`` keeps the unsolvable ones out); counts the rejected."""
+        n = levels.shape[0]
+        if not self.buffer.config.reject_unsolvable:
+            return torch.ones(n, dtype=torch.bool)
+        if not hasattr(levels, "is_solvable"):
+            raise TypeError(f"reject_unsolvable needs levels with is_solvable() (MazeLevel); "
+                            f"{type(levels).__name__} has none")
+        keep = levels.is_solvable().reshape(n).cpu()
+        self.counters.unsolvable_rejected += int((~keep).sum())
+        return keep
 
     def _episode_metrics(self, batch: TensorDictBase) -> dict[str, float]:
         """Returns (of ``return_key``), lengths and solved rate of the training batch's complete episodes."""

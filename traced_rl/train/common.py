@@ -113,7 +113,8 @@ def make_level_buffer(cfg: dict, spec: AlgorithmSpec, seed: int) -> LevelBuffer 
         capacity=lb["capacity"], temperature=lb["temperature"], staleness_coef=lb["staleness_coef"],
         beta=cfg["scores"]["beta"] if spec.beta else 0.0, replay_prob=lb["replay_prob"], min_fill=lb["min_fill"],
         novelty_weight=cfg["novelty"]["weight"] if spec.novelty else 0.0,
-        preset=cfg["preset"], replay_draws=lb.get("replay_draws")), seed=seed)
+        preset=cfg["preset"], replay_draws=lb.get("replay_draws"),
+        reject_unsolvable=bool(lb.get("reject_unsolvable", False))), seed=seed)
 
 
 def replay_draws(buffer: LevelBuffer | None) -> str:

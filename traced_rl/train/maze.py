@@ -119,6 +119,9 @@ MAZE_SCHEMA = Schema("maze", merge_keys(COMMON_KEYS, {
         "randomize_start_dir": Key(bool, null="the preset decides: reference true, paper false"),
     },
     "collector": {"num_envs": POSITIVE_INT, "rollout_length": POSITIVE_INT, "fused": Key(bool)},
+    # the official code's --reject_unsolvable_seeds (off in its maze scripts): mazes only, a
+    # BipedalWalker course is always passable
+    "level_buffer": {"reject_unsolvable": Key(bool)},
     "agent": {"hidden_size": POSITIVE_INT,
               "heads": Key(list, item=POSITIVE_INT, null="the preset decides: paper [32, 32], reference [32]")},
     "eval": {"suite": Key(str, choices=MAZE_SUITES)},
