@@ -267,10 +267,11 @@ class UEDLoop:
         with self._timed("score"):
             scores = self.regret(batch, rollout_kind="new")
         rows = self._scored_rows(scores)
-        keep = self._admissible(levels[rows])
+        scored = levels[rows]
+        keep = self._admissible(scored)
         rows, scores = rows[keep], scores[keep]
         before = self.buffer.counters["inserted"]
-        slots = self.buffer.insert_batch(levels[rows], scores["score"], self._extras(scores), kind="new",
+        slots = self.buffer.insert_batch(scored[keep], scores["score"], self._extras(scores), kind="new",
                                          observed=observed[rows])
         self.counters.new_cycles += 1
         return {"teacher/new_levels": float(keep.numel()), "teacher/inserted": float((slots >= 0).sum()),
