@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from traced_rl.agents import MazeAgentConfig, make_maze_agent
 from traced_rl.envs.maze import get_maze
@@ -86,3 +87,55 @@ def test_eval_package_import_graph_is_acyclic():
 
     for name in graph:
         visit(name, (name,))
+
+
+def _rollout_oracle(actor, entry, episodes: int, seed: int, env_transforms=None) -> dict:
+    """What the "slots" protocol returned before it stopped keeping the rollout: one
+    ``env.rollout`` to the first end of every slot, then :func:`first_episode_stats`."""
+    from traced_rl.eval.heldout import _close, _eval_env
+
+    env = _eval_env(entry, episodes, seed, env_transforms, "cpu")
+    try:
+        td = env.reset(levels=entry.levels(episodes, seed=seed)) if callable(getattr(entry, "levels", None)) \
+            and not getattr(entry, "is_gymnasium", False) else env.reset()
+        with torch.random.fork_rng(devices=[]), torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+            torch.manual_seed(seed)
+            batch = env.rollout(entry.max_steps, actor, tensordict=td, auto_reset=False,
+                                break_when_any_done=False, break_when_all_done=True)
+    finally:
+        _close(env)
+    return first_episode_stats(batch)
+
+
+@pytest.mark.parametrize("maze", ["FourRooms", "PerfectMazeMedium"])
+def test_slots_protocol_equals_the_full_rollout_on_mazes(maze):
+    """The "slots" protocol steps without keeping the rollout (the XL perfect maze's would not
+    fit in memory); what it returns is what a kept rollout gives: an untrained LSTM student
+    (recurrent state through the primer), a fixed maze and a procedural one."""
+    from traced_rl.eval import run_episodes
+
+    torch.manual_seed(0)
+    agent = make_maze_agent(MazeAgentConfig(hidden_size=16, heads=(8,)))
+    entry = get_maze(maze)
+    primer = lambda: [agent.primer()]  # noqa: E731
+    out = run_episodes(agent.actor, entry, 6, seed=3, env_transforms=primer)
+    expect = _rollout_oracle(agent.actor, entry, 6, 3, env_transforms=primer)
+    assert torch.equal(out["return"], expect["return"]) and torch.equal(out["length"], expect["length"])
+    assert torch.equal(out["solved"], expect["ended"] & (expect["return"] > 0))
+    assert 0 < out["length"].min() and out["length"].max() <= entry.max_steps
+
+
+def test_slots_protocol_equals_the_full_rollout_on_a_terrain():
+    """The same on a BipedalWalker terrain (dense rewards: returns equal to float32 rounding,
+    the oracle sums in float32 and the stepper in float64)."""
+    from traced_rl.agents.bipedal import make_bipedal_agent
+    from traced_rl.envs.bipedal import get_terrain
+    from traced_rl.eval import run_episodes
+
+    torch.manual_seed(0)
+    agent = make_bipedal_agent()
+    entry = get_terrain("Stump")
+    out = run_episodes(agent.actor, entry, 2, seed=1)
+    expect = _rollout_oracle(agent.actor, entry, 2, 1)
+    assert torch.equal(out["length"], expect["length"])
+    assert out["return"].tolist() == pytest.approx(expect["return"].tolist(), rel=1e-5, abs=1e-4)

@@ -98,6 +98,15 @@ def test_official_short_episodes_are_over_represented():
     assert means["official"] == pytest.approx(20 / 7) and means["slots"] == pytest.approx(3.0)
 
 
+def test_slots_a_first_episode_that_does_not_end_is_unsolved_with_the_rollout_length():
+    """Slot 1's episode (50 steps) outlasts max_steps=10: return 0, length 10, unsolved; slot 0
+    ended at step 2 (return 2, not above the threshold 3); slot 2 at step 4 (return 4: solved)."""
+    out = run_episodes(zero_actor(), CountdownEntry((2, 50, 4), max_steps=10), 3)
+    assert out["length"].tolist() == [2, 10, 4]
+    assert out["return"].tolist() == [2, 0, 4]
+    assert out["solved"].tolist() == [False, False, True]
+
+
 def test_official_with_one_and_three_workers():
     """One slot of 2-step episodes: 4 episodes take 8 steps. Three slots of lengths 3, 1, 2:
     ends at step 1 (slot 1), 2 (slots 1, 2), 3 (slots 0, 1) -> the first 4: 1, 1, 2, 0."""

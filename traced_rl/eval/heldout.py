@@ -43,7 +43,7 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 from torchrl.envs import Compose, InitTracker, TransformedEnv
-from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from traced_rl.envs.suites import load_suite
 
@@ -131,14 +131,47 @@ def run_episodes(actor, entry: Any, episodes: int, *, seed: int = 0, determinist
         mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
         with torch.random.fork_rng(devices=[]), torch.no_grad(), set_exploration_type(mode):
             torch.manual_seed(seed)  # the policy's samples: the same for this entry whatever ran before
-            batch = env.rollout(entry.max_steps, actor, tensordict=td, auto_reset=False,
-                                break_when_any_done=False, break_when_all_done=True)
+            stats = _first_episodes(env, actor, td, int(entry.max_steps))
     finally:
         _close(env)
-    stats = first_episode_stats(batch.cpu())
     solved = stats["ended"] & (stats["return"] > getattr(entry, "solved_threshold", 0.0))
     return {"return": stats["return"], "length": stats["length"], "solved": solved,
             "slot": torch.arange(episodes)}
+
+
+def _first_episodes(env: TransformedEnv, actor, td: TensorDictBase, max_steps: int) -> dict[str, torch.Tensor]:
+    """``first_episode_stats(env.rollout(max_steps, actor, tensordict=td, auto_reset=False,
+    break_when_all_done=True))`` without keeping the rollout (tested equal).
+
+    The rollout of a large maze is ``N x max_steps`` steps (100 x 20 402 for the XL perfect
+    maze: more than 24 GB), so this keeps only each slot's return, length and end. As the
+    rollout, it steps the slots whose first episode is still going (the ``"_step"`` mask)
+    and stops when none is."""
+    n = td.numel()
+    ret = torch.zeros(n, dtype=torch.float64)  # [N] return of each slot's first episode so far
+    length = torch.zeros(n, dtype=torch.int64)  # [N] its steps so far
+    active = torch.ones(n, dtype=torch.bool)  # [N] slots whose first episode is going on
+    steps = 0
+    for i in range(max_steps):
+        td.update(actor(td))
+        td = env.step(td)
+        nxt = td.get("next")
+        done = torch.zeros(n, dtype=torch.bool)
+        for key in env.done_keys:
+            done |= nxt.get(key).reshape(n).cpu()
+        ret += torch.where(active, nxt.get("reward").reshape(n).cpu().double(), 0.0)
+        length += active.long()
+        steps = i + 1
+        active &= ~done
+        if i == max_steps - 1 or not bool(active.any()):
+            break
+        td = step_mdp(td)
+        td.set("_step", active.view(td.shape).to(td.device))
+    ended = ~active
+    # as first_episode_stats: a first episode that did not end is unsolved with return 0 and
+    # the rollout's length
+    return {"return": torch.where(ended, ret, 0.0).float(),
+            "length": torch.where(ended, length, steps).float(), "ended": ended}
 
 
 def _run_official(actor, entry: Any, episodes: int, workers: int, *, seed: int, deterministic: bool,
