@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import logging
 import os
+import time
 from typing import Any
 
 import numpy as np
@@ -55,6 +56,8 @@ from traced_rl.envs.bipedal.walker import MAX_EPISODE_STEPS
 from traced_rl.envs.level_source import LevelSource, draw_levels
 
 __all__ = ["RayBipedalEnv", "import_ray"]
+
+log = logging.getLogger("traced_rl")
 
 #: the local Ray cluster an env started: whether it is up, and how many live envs use it
 #: (the last one to close shuts it down)
@@ -337,6 +340,7 @@ class RayBipedalEnv(EnvBase):
 
             for actor in actors:
                 ray.kill(actor)
+            _await_death(ray, actors)
             if self.__dict__.get("_owns_cluster", False):
                 self._owns_cluster = False
                 _LOCAL_CLUSTER["users"] -= 1
@@ -345,6 +349,29 @@ class RayBipedalEnv(EnvBase):
                     ray.shutdown()
         except Exception:  # at interpreter exit Ray may be gone already; its own atexit cleans up
             pass
+
+
+def _await_death(ray: Any, actors: list, timeout_s: float = 30.0) -> None:
+    """Return once every killed actor refuses calls, so ``close()`` has freed their CPUs.
+
+    ``ray.kill`` is asynchronous: a call sent just after it may still run on the actor
+    (seen in CI), so ping until each one fails with ``RayActorError``."""
+    pending, deadline = list(actors), time.monotonic() + timeout_s
+    while pending and time.monotonic() < deadline:
+        alive = []
+        for actor in pending:
+            try:
+                ray.get(actor.ping.remote(), timeout=max(deadline - time.monotonic(), 0.01))
+                alive.append(actor)
+            except ray.exceptions.RayActorError:
+                pass
+            except ray.exceptions.GetTimeoutError:
+                alive.append(actor)
+        pending = alive
+        if pending:
+            time.sleep(0.05)
+    if pending:
+        log.warning("RayBipedalEnv.close: %d killed actors still answer after %.0f s", len(pending), timeout_s)
 
 
 def _connect(ray: Any, address: str | None, num_workers: int) -> bool:
