@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -11,7 +12,8 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from traced_rl.agents import MazeAgentConfig, make_maze_agent
-from traced_rl.envs.maze import get_maze
+from traced_rl.envs.maze import MazeEnv, get_maze
+from traced_rl.envs.maze.generators import EmptyRoomGenerator
 from traced_rl.eval import evaluate_suite, first_episode_stats
 
 
@@ -107,22 +109,40 @@ def _rollout_oracle(actor, entry, episodes: int, seed: int, env_transforms=None)
     return first_episode_stats(batch)
 
 
-@pytest.mark.parametrize("maze", ["FourRooms", "PerfectMazeMedium"])
+@dataclass(frozen=True)
+class SmallRoom:
+    """A held-out entry of empty 3 x 3 rooms (random goal, start, direction) with a 20-step
+    limit: an untrained student solves some and times out on others."""
+
+    name: str = "SmallRoom"
+    max_steps: int = 20
+
+    def levels(self, n: int, seed: int = 0):
+        return EmptyRoomGenerator(5, seed=seed).sample(n)
+
+    def make_env(self, num_envs: int, *, device="cpu", seed: int | None = None) -> MazeEnv:
+        return MazeEnv(num_envs, 5, device=device, seed=seed, max_steps=self.max_steps, view_size=5)
+
+
+@pytest.mark.parametrize("maze", ["SmallRoom", "FourRooms"])
 def test_slots_protocol_equals_the_full_rollout_on_mazes(maze):
     """The "slots" protocol steps without keeping the rollout (the XL perfect maze's would not
     fit in memory); what it returns is what a kept rollout gives: an untrained LSTM student
-    (recurrent state through the primer), a fixed maze and a procedural one."""
+    (recurrent state through the primer), slots that end at different steps or not at all."""
     from traced_rl.eval import run_episodes
 
     torch.manual_seed(0)
     agent = make_maze_agent(MazeAgentConfig(hidden_size=16, heads=(8,)))
-    entry = get_maze(maze)
+    entry = SmallRoom() if maze == "SmallRoom" else get_maze(maze)
     primer = lambda: [agent.primer()]  # noqa: E731
-    out = run_episodes(agent.actor, entry, 6, seed=3, env_transforms=primer)
-    expect = _rollout_oracle(agent.actor, entry, 6, 3, env_transforms=primer)
+    out = run_episodes(agent.actor, entry, 16, seed=3, env_transforms=primer)
+    expect = _rollout_oracle(agent.actor, entry, 16, 3, env_transforms=primer)
     assert torch.equal(out["return"], expect["return"]) and torch.equal(out["length"], expect["length"])
     assert torch.equal(out["solved"], expect["ended"] & (expect["return"] > 0))
-    assert 0 < out["length"].min() and out["length"].max() <= entry.max_steps
+    if maze == "SmallRoom":  # the case that tells: solved at several different steps, and timed out
+        solved_at = out["length"][out["solved"]]
+        assert solved_at.unique().numel() >= 3 and (~out["solved"]).any()
+        assert torch.equal(out["length"][~out["solved"]], torch.full_like(out["length"][~out["solved"]], 20.0))
 
 
 def test_slots_protocol_equals_the_full_rollout_on_a_terrain():
