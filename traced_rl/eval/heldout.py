@@ -151,7 +151,6 @@ def _first_episodes(env: TransformedEnv, actor, td: TensorDictBase, max_steps: i
     ret = torch.zeros(n, dtype=torch.float64)  # [N] return of each slot's first episode so far
     length = torch.zeros(n, dtype=torch.int64)  # [N] its steps so far
     active = torch.ones(n, dtype=torch.bool)  # [N] slots whose first episode is going on
-    steps = 0
     for i in range(max_steps):
         td.update(actor(td))
         td = env.step(td)
@@ -161,7 +160,6 @@ def _first_episodes(env: TransformedEnv, actor, td: TensorDictBase, max_steps: i
             done |= nxt.get(key).reshape(n).cpu()
         ret += torch.where(active, nxt.get("reward").reshape(n).cpu().double(), 0.0)
         length += active.long()
-        steps = i + 1
         active &= ~done
         if i == max_steps - 1 or not bool(active.any()):
             break
@@ -169,9 +167,8 @@ def _first_episodes(env: TransformedEnv, actor, td: TensorDictBase, max_steps: i
         td.set("_step", active.view(td.shape).to(td.device))
     ended = ~active
     # as first_episode_stats: a first episode that did not end is unsolved with return 0 and
-    # the rollout's length
-    return {"return": torch.where(ended, ret, 0.0).float(),
-            "length": torch.where(ended, length, steps).float(), "ended": ended}
+    # the rollout's length (a slot that never ended was stepped at every step: its length)
+    return {"return": torch.where(ended, ret, 0.0).float(), "length": length.float(), "ended": ended}
 
 
 def _run_official(actor, entry: Any, episodes: int, workers: int, *, seed: int, deterministic: bool,

@@ -114,7 +114,7 @@ def make_level_buffer(cfg: dict, spec: AlgorithmSpec, seed: int) -> LevelBuffer 
         beta=cfg["scores"]["beta"] if spec.beta else 0.0, replay_prob=lb["replay_prob"], min_fill=lb["min_fill"],
         novelty_weight=cfg["novelty"]["weight"] if spec.novelty else 0.0,
         preset=cfg["preset"], replay_draws=lb.get("replay_draws"),
-        reject_unsolvable=bool(lb.get("reject_unsolvable", False))), seed=seed)
+        reject_unsolvable=lb.get("reject_unsolvable", False)), seed=seed)
 
 
 def replay_draws(buffer: LevelBuffer | None) -> str:
