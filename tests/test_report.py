@@ -169,6 +169,32 @@ def test_eval_bad_inputs_fail_before_any_episode(runs, tmp_path, capsys):
         check_runs([load_run(runs["accel"]), load_run(other)], None)
 
 
+def test_eval_snapshots_recipe_writes_only_the_missing_tables(runs, tmp_path):
+    """recipes/eval_snapshots.py over the dir of both runs: one table per run x snapshot, the
+    eval CLI's rows; a second call writes nothing; --checkpoints filters; a bad tree is named."""
+    tree, out = runs["accel"].parent, tmp_path / "eval"
+    dry = run_recipe("eval_snapshots", str(tree), "--out", str(out), "--suites", "minigrid", "--dry-run")
+    assert "2 runs in" in dry.stdout and "0 tables exist, 4 to write" in dry.stdout and not out.exists()
+    done = run_recipe("eval_snapshots", str(tree), "--out", str(out), "--suites", "minigrid", "--episodes", "1",
+                      "--checkpoints", "4")
+    assert "0 tables exist, 2 to write" in done.stdout
+    assert sorted(p.name for p in out.iterdir()) == ["minigrid_accel_4.csv", "minigrid_dr_4.csv"]
+    rows = read_csv(out / "minigrid_accel_4.csv")
+    expected = evaluate_runs([load_run(runs["accel"])], "minigrid", 1, checkpoints=[4], progress=False)
+    assert [(r["env"], float(r["return"]), int(r["length"])) for r in rows] == \
+        [(r["env"], r["return"], r["length"]) for r in expected]
+    stamp = (out / "minigrid_accel_4.csv").stat().st_mtime_ns
+    again = run_recipe("eval_snapshots", str(tree), "--out", str(out), "--suites", "minigrid", "--episodes", "1",
+                       "--checkpoints", "2", "4", "--dry-run")
+    assert "2 tables exist, 2 to write" in again.stdout and "accel @ 2 on minigrid" in again.stdout
+    assert (out / "minigrid_accel_4.csv").stat().st_mtime_ns == stamp
+    bad = run_recipe("eval_snapshots", str(tmp_path / "empty"), "--out", str(out), check=False)
+    assert bad.returncode == 2 and "does not exist" in bad.stderr
+    (tmp_path / "empty").mkdir()
+    bad = run_recipe("eval_snapshots", str(tmp_path / "empty"), "--out", str(out), check=False)
+    assert bad.returncode == 2 and "holds no run dirs" in bad.stderr
+
+
 # ------------------------------------------------------------------ report
 def test_report_end_to_end(results, tmp_path):
     """The report the eval CLI's --report wrote (2000 resamples), then the report command itself."""
