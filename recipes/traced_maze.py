@@ -21,7 +21,7 @@ from omegaconf import DictConfig
 from traced_rl.eval import evaluate_suite
 from traced_rl.train.launch import prepare_from_hydra, setup_logging, thread_warning
 from traced_rl.train.logging import log_top_levels, make_logger, trim_metrics
-from traced_rl.train.maze import MAZE_SCHEMA, build_maze_run, load_run_state
+from traced_rl.train.maze import MAZE_SCHEMA, build_maze_run, eval_suite, load_run_state
 from traced_rl.train.session import run_session
 
 log = logging.getLogger("traced_rl")
@@ -41,6 +41,7 @@ def main(cfg: DictConfig) -> None:
     if (warning := thread_warning(config)) is not None:
         log.warning(warning)
     with launch.guard():  # a start that fails before writing anything leaves no run dir behind
+        suite = eval_suite(config)
         run = build_maze_run(config)
     try:
         if launch.resumed:
@@ -53,7 +54,7 @@ def main(cfg: DictConfig) -> None:
                              project=config["logger"]["project"], config=config)
 
         def evaluate(progress) -> dict[str, float]:
-            return evaluate_suite(run.agent.actor_step, e["suite"], e["episodes"], seed=config["seed"],
+            return evaluate_suite(run.agent.actor_step, suite, e["episodes"], seed=config["seed"],
                                   deterministic=e["deterministic"], env_transforms=lambda: [run.agent.primer()],
                                   device=config["device"], progress=progress)
 

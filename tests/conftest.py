@@ -1,16 +1,12 @@
-"""Fixtures shared by the tests."""
+"""Settings shared by the tests."""
 
 from __future__ import annotations
 
-import pytest
 import torch
 
 
-@pytest.fixture
-def one_thread():
-    """One intra-op thread during the test, as the recipes run: with another process on a
-    2-core machine, 2 threads make small matmuls many times slower."""
-    threads = torch.get_num_threads()
+def pytest_configure(config) -> None:
+    # One intra-op thread, as the recipes run (threads=1): the suite runs in 2 processes
+    # (pytest -n 2) and many tests start more, and on a 2-core machine 2 threads beside another
+    # busy process make small matmuls many times slower (docs/benchmarks.md).
     torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)

@@ -18,6 +18,58 @@ def run_recipe(name: str, *overrides: str, check: bool = True) -> subprocess.Com
     return out
 
 
+def load_recipe(name: str):
+    """``recipes/<name>.py`` as a module (its ``main`` callable in this process: no interpreter
+    start and no imports to repeat, ~4 s saved per call on a 2-core machine)."""
+    import importlib.util
+
+    if (module := sys.modules.get(f"recipe_{name}")) is not None:
+        return module
+    spec = importlib.util.spec_from_file_location(f"recipe_{name}", RECIPES / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # before it runs: dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+def run_recipe_here(name: str, *overrides: str) -> None:
+    """``python recipes/<name>.py *overrides`` in this process: the same Hydra entry point
+    (config, callbacks, run dir, job logging), less the interpreter start and its imports
+    (~4 s per run on a 2-core machine). For runs whose results, not whose exit or output, a
+    test checks; what the run changes in the process (argv, logging, warnings capture, torch
+    threads, the cwd) is put back. Raises ``AssertionError`` if the recipe exits non-zero."""
+    import logging
+    import os
+    import runpy
+
+    import torch
+
+    loggers = [logging.getLogger(n) for n in ("", "torchrl", "traced_rl", "py.warnings")]
+    saved = [(lg.handlers[:], lg.level, lg.propagate, lg.disabled) for lg in loggers]
+    argv, cwd, threads = sys.argv[:], os.getcwd(), torch.get_num_threads()
+    sys.argv = [str(RECIPES / f"{name}.py"), *overrides]
+    try:
+        runpy.run_path(sys.argv[0], run_name="__main__")  # as `python <file>`: Hydra finds config/ beside it
+    except SystemExit as exit_:
+        if exit_.code not in (None, 0):
+            raise AssertionError(f"recipes/{name}.py {' '.join(overrides)} exited with {exit_.code}") from None
+    finally:
+        sys.argv = argv
+        os.chdir(cwd)
+        torch.set_num_threads(threads)
+        logging.captureWarnings(False)
+        for lg, (handlers, level, propagate, disabled) in zip(loggers, saved, strict=True):
+            for handler in lg.handlers[:]:
+                if handler not in handlers:
+                    lg.removeHandler(handler)
+                    handler.close()
+            for handler in handlers:
+                if handler not in lg.handlers:
+                    lg.addHandler(handler)
+            lg.setLevel(level)
+            lg.propagate, lg.disabled = propagate, disabled
+
+
 def recipe_config(name: str, *overrides: str) -> dict:
     """``recipes/config/<name>.yaml`` with Hydra-style ``key=value`` overrides, as a plain dict
     (what the recipe hands to its factory, less the ``hydra`` group)."""

@@ -19,7 +19,6 @@ from traced_rl.agents.ppo import BIPEDAL_PPO, PPO, PPOConfig
 from traced_rl.envs.transforms import ReturnScaling
 
 # tiny MLP matmuls: with another process on the cores, 2 intra-op threads are ~40x slower
-pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 class ToyEnv(EnvBase):

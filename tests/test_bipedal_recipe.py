@@ -19,6 +19,7 @@ from .recipes import (
     assert_fails_before_any_work,
     recipe_config,
     run_recipe,
+    run_recipe_here,
     signal_and_expect_rc_0,
     start_recipe,
     wait_for_first_cycle,
@@ -27,7 +28,6 @@ from .recipes import (
 TINY = ["collector.num_envs=2", "collector.rollout_length=64", "env.max_steps=40", "level_buffer.capacity=4",
         "level_buffer.num_parents=2", "scores.atpl_background=false", "eval.interval=0", "logger.backend=none",
         "checkpoint.interval=0"]
-pytestmark = pytest.mark.usefixtures("one_thread")  # as the recipe's threads=1: 2 threads are 5x slower here
 
 
 def recipe(*overrides: str, check: bool = True) -> subprocess.CompletedProcess:
@@ -66,10 +66,10 @@ def test_recipe_runs_logs_and_evaluates(tmp_path):
 
 def test_six_updates_equal_three_plus_resume_plus_three(tmp_path):
     straight, split = tmp_path / "straight", tmp_path / "split"
-    recipe("algo=traced", "updates=6", f"hydra.run.dir={straight}")
-    recipe("algo=traced", "updates=3", f"hydra.run.dir={split}")
+    run_recipe_here("traced_bipedal", *TINY, "algo=traced", "updates=6", f"hydra.run.dir={straight}")
+    run_recipe_here("traced_bipedal", *TINY, "algo=traced", "updates=3", f"hydra.run.dir={split}")
     assert torch.load(split / "checkpoint.pt", weights_only=False)["state"]["ppo"]["num_updates"] == 3
-    run_recipe("traced_bipedal", "updates=6", f"resume={split}")  # the run dir alone: its stored config
+    run_recipe("traced_bipedal", "updates=6", f"resume={split}")  # a new process, the run dir alone: its stored config
     sa = torch.load(straight / "checkpoint.pt", weights_only=False)["state"]
     sb = torch.load(split / "checkpoint.pt", weights_only=False)["state"]
     assert sa["agent"].keys() == sb["agent"].keys()

@@ -19,8 +19,6 @@ from traced_rl.envs.bipedal.walker import ParamBipedalWalker
 from traced_rl.envs.level_source import use_level_source
 from traced_rl.envs.transforms import ReturnScaling
 
-pytestmark = pytest.mark.usefixtures("one_thread")
-
 
 # ----------------------------------------------------------------------------- the walker
 def test_step_floats_equals_gymnasium_step():

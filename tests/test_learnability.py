@@ -12,7 +12,7 @@ from traced_rl.curriculum.learnability import LearnabilityPool, learnability
 from traced_rl.envs.maze import Actions, MazeEnv, MazeLevel
 from traced_rl.train.common import learnability_evaluator
 
-from .recipes import recipe_config, run_recipe
+from .recipes import recipe_config, run_recipe, run_recipe_here
 from .test_recipe import TINY
 
 
@@ -147,9 +147,9 @@ def test_recipe_sfl_refreshes_on_schedule_and_resumes_bit_for_bit(tmp_path):
     csv = [o for o in TINY if not o.startswith("logger.backend")]  # the learnability/ metrics are checked
     small = (*csv, "algo=sfl", "sfl.pool=8", "sfl.keep=4", "sfl.episodes=2", "sfl.interval=2", "sfl.chunk=8")
     straight, split = tmp_path / "straight", tmp_path / "split"
-    run_recipe("traced_maze", *small, "updates=5", f"hydra.run.dir={straight}")
-    run_recipe("traced_maze", *small, "updates=3", f"hydra.run.dir={split}")
-    run_recipe("traced_maze", "updates=5", f"resume={split}")
+    run_recipe_here("traced_maze", *small, "updates=5", f"hydra.run.dir={straight}")
+    run_recipe_here("traced_maze", *small, "updates=3", f"hydra.run.dir={split}")
+    run_recipe("traced_maze", "updates=5", f"resume={split}")  # in a new process
     a, b = (torch.load(d / "checkpoint.pt", weights_only=False)["state"] for d in (straight, split))
     assert a["teacher"]["refreshes"] == b["teacher"]["refreshes"] == 3  # at updates 0, 2 and 4
     assert a["teacher"]["refreshed_at"] == 4 and a["ppo"]["num_updates"] == 5

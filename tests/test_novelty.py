@@ -16,7 +16,7 @@ from traced_rl.curriculum.sampler import TaskPrioritySampler  # noqa: E402
 from traced_rl.scoring import RegretScore  # noqa: E402
 from traced_rl.scoring.novelty import NoveltyScore  # noqa: E402
 
-from .recipes import run_recipe  # noqa: E402
+from .recipes import run_recipe, run_recipe_here  # noqa: E402
 from .test_recipe import TINY  # noqa: E402
 
 LOG_2PI = math.log(2 * math.pi)
@@ -223,9 +223,9 @@ def test_the_loop_refuses_a_cenie_without_novelty():
 
 def test_recipe_accel_cenie_resumes_bit_for_bit(tmp_path):
     straight, split = tmp_path / "straight", tmp_path / "split"
-    run_recipe("traced_maze", *TINY, "algo=accel_cenie", "updates=4", f"hydra.run.dir={straight}")
-    run_recipe("traced_maze", *TINY, "algo=accel_cenie", "updates=2", f"hydra.run.dir={split}")
-    run_recipe("traced_maze", "updates=4", f"resume={split}")
+    run_recipe_here("traced_maze", *TINY, "algo=accel_cenie", "updates=4", f"hydra.run.dir={straight}")
+    run_recipe_here("traced_maze", *TINY, "algo=accel_cenie", "updates=2", f"hydra.run.dir={split}")
+    run_recipe("traced_maze", "updates=4", f"resume={split}")  # in a new process
     a, b = (torch.load(d / "checkpoint.pt", weights_only=False)["state"] for d in (straight, split))
     assert a["novelty"]["fits"] == b["novelty"]["fits"] > 0
     assert all(torch.equal(a["agent"][k], b["agent"][k]) for k in a["agent"])

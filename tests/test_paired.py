@@ -14,7 +14,7 @@ from traced_rl.agents.ppo import PPO, PPOConfig
 from traced_rl.curriculum.paired import PairedTeacher, row_returns
 from traced_rl.envs.maze.adversary import MazeAdversaryEnv
 
-from .recipes import recipe_config, run_recipe
+from .recipes import recipe_config, run_recipe, run_recipe_here
 from .test_recipe import TINY
 
 
@@ -142,9 +142,9 @@ def test_paired_is_maze_only():
 def test_recipe_paired_runs_and_resumes_bit_for_bit(tmp_path):
     small = (*TINY, "algo=paired", "paired.n_clutter=6", "paired.z_dim=4")
     straight, split = tmp_path / "straight", tmp_path / "split"
-    run_recipe("traced_maze", *small, "updates=4", f"hydra.run.dir={straight}")
-    run_recipe("traced_maze", *small, "updates=2", f"hydra.run.dir={split}")
-    run_recipe("traced_maze", "updates=4", f"resume={split}")
+    run_recipe_here("traced_maze", *small, "updates=4", f"hydra.run.dir={straight}")
+    run_recipe_here("traced_maze", *small, "updates=2", f"hydra.run.dir={split}")
+    run_recipe("traced_maze", "updates=4", f"resume={split}")  # in a new process
     a, b = (torch.load(d / "checkpoint.pt", weights_only=False)["state"] for d in (straight, split))
     assert a["ppo"]["num_updates"] == b["ppo"]["num_updates"] == 4
     assert a["teacher"]["adversary_ppo"]["num_updates"] == 4 and a["teacher"]["antagonist_ppo"]["num_updates"] == 4

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from .recipes import assert_fails_before_any_work, recipe_config, run_recipe
+from .recipes import assert_fails_before_any_work, recipe_config, run_recipe, run_recipe_here
 
 TINY = ["collector.num_envs=4", "collector.rollout_length=16", "level_buffer.capacity=8", "env.size=9",
         "env.max_steps=12", "env.max_walls=10", "agent.hidden_size=32", "agent.heads=[16]", "loss.epochs=1",
@@ -26,11 +26,11 @@ def params(run_dir: Path) -> dict[str, torch.Tensor]:
 
 def test_six_updates_equal_three_plus_resume_plus_three(tmp_path):
     straight, split = tmp_path / "straight", tmp_path / "split"
-    recipe("algo=traced", "updates=6", f"hydra.run.dir={straight}")
-    recipe("algo=traced", "updates=3", f"hydra.run.dir={split}")
+    run_recipe_here("traced_maze", *TINY, "algo=traced", "updates=6", f"hydra.run.dir={straight}")
+    run_recipe_here("traced_maze", *TINY, "algo=traced", "updates=3", f"hydra.run.dir={split}")
     first = torch.load(split / "checkpoint.pt", weights_only=False)["state"]
     assert first["ppo"]["num_updates"] == 3
-    run_recipe("traced_maze", "updates=6", f"resume={split}")  # the run dir alone: its stored config
+    run_recipe("traced_maze", "updates=6", f"resume={split}")  # a new process, the run dir alone: its stored config
     a, b = params(straight), params(split)
     assert a.keys() == b.keys()
     assert all(torch.equal(a[k], b[k]) for k in a)
@@ -42,7 +42,7 @@ def test_six_updates_equal_three_plus_resume_plus_three(tmp_path):
 
 def test_a_resume_that_changes_a_fixed_key_is_refused_by_name(tmp_path):
     run = tmp_path / "run"
-    recipe("algo=accel", "updates=2", f"hydra.run.dir={run}")
+    run_recipe_here("traced_maze", *TINY, "algo=accel", "updates=2", f"hydra.run.dir={run}")
     before = (run / "checkpoint.pt").read_bytes()
     out = recipe("algo=accel", "updates=4", "level_buffer.temperature=0.5", f"resume={run}", check=False)
     assert out.returncode == 2
@@ -59,7 +59,7 @@ def test_bad_config_fails_before_any_work(override, message, tmp_path):
 
 def test_pictures_of_the_top_buffer_levels(tmp_path):
     run = tmp_path / "img"
-    recipe("algo=accel", "updates=2", "logger.image_interval=1", f"hydra.run.dir={run}")
+    run_recipe_here("traced_maze", *TINY, "algo=accel", "updates=2", "logger.image_interval=1", f"hydra.run.dir={run}")
     pictures = sorted((run / "levels").glob("top_*.png"))
     assert [p.name for p in pictures] == ["top_000001.png", "top_000002.png"]
     import imageio.v3 as iio

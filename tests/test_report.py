@@ -21,7 +21,7 @@ from traced_rl.eval.report import make_report
 from traced_rl.eval.runs import load_run, load_student, read_scalar, top_buffer_levels
 from traced_rl.eval.tables import emphasise, load_results, per_env_table
 
-from .recipes import run_recipe
+from .recipes import load_recipe, run_recipe, run_recipe_here
 
 pytest.importorskip("rliable")
 iio = pytest.importorskip("imageio.v3")
@@ -29,8 +29,8 @@ iio = pytest.importorskip("imageio.v3")
 TINY = ["collector.num_envs=4", "collector.rollout_length=16", "level_buffer.capacity=8", "env.size=9",
         "env.max_steps=12", "env.max_walls=10", "agent.hidden_size=32", "agent.heads=[16]", "loss.epochs=1",
         "level_buffer.num_parents=2", "scores.atpl_background=false", "updates=4", "eval.interval=2",
-        "eval.episodes=2", "checkpoint.interval=2", "logger.backend=csv"]
-ENVS = ["SimpleCrossing", "FourRooms"]
+        "eval.episodes=2", "eval.envs=[SimpleCrossing,FourRooms]", "checkpoint.interval=2", "logger.backend=csv"]
+ENVS = ["SimpleCrossing", "FourRooms"]  # the recipe's eval.envs
 
 
 def module(name: str, *args: str) -> subprocess.CompletedProcess:
@@ -43,7 +43,7 @@ def runs(tmp_path_factory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("runs")
     out = {}
     for algo in ("accel", "dr"):
-        run_recipe("traced_maze", *TINY, f"algo={algo}", f"hydra.run.dir={root / algo}")
+        run_recipe_here("traced_maze", *TINY, f"algo={algo}", f"hydra.run.dir={root / algo}")
         out[algo] = root / algo
     return out
 
@@ -74,7 +74,11 @@ def test_runs_archive_snapshots_with_student_and_buffer(runs):
     levels, weights = top_buffer_levels(run, 4, n=16)
     assert len(weights) <= 8 and torch.all(weights[:-1] >= weights[1:])  # capacity 8, descending
     assert top_buffer_levels(load_run(runs["dr"]), 4) is None  # DR keeps no buffer
-    assert [s for s, _ in read_scalar(runs["accel"], "eval/mean/solved_rate")] == [2, 4]
+    mean = read_scalar(runs["accel"], "eval/mean/solved_rate")
+    assert [s for s, _ in mean] == [2, 4]
+    per_env = [dict(read_scalar(runs["accel"], f"eval/{env}/solved_rate")) for env in ENVS]
+    assert [v for _, v in mean] == pytest.approx([np.mean([r[s] for r in per_env]) for s in (2, 4)])  # eval.envs only
+    assert not (runs["accel"] / "metrics" / "scalars" / "eval" / "Labyrinth").exists()
 
 
 # ------------------------------------------------------------------ evaluate
@@ -169,30 +173,33 @@ def test_eval_bad_inputs_fail_before_any_episode(runs, tmp_path, capsys):
         check_runs([load_run(runs["accel"]), load_run(other)], None)
 
 
-def test_eval_snapshots_recipe_writes_only_the_missing_tables(runs, tmp_path):
+def test_eval_snapshots_recipe_writes_only_the_missing_tables(runs, tmp_path, capsys):
     """recipes/eval_snapshots.py over the dir of both runs: one table per run x snapshot, the
     eval CLI's rows; a second call writes nothing; --checkpoints filters; a bad tree is named."""
     tree, out = runs["accel"].parent, tmp_path / "eval"
-    dry = run_recipe("eval_snapshots", str(tree), "--out", str(out), "--suites", "minigrid", "--dry-run")
+    dry = run_recipe("eval_snapshots", str(tree), "--out", str(out), "--suites", "minigrid", "--dry-run")  # as a script
     assert "2 runs in" in dry.stdout and "0 tables exist, 4 to write" in dry.stdout and not out.exists()
-    done = run_recipe("eval_snapshots", str(tree), "--out", str(out), "--suites", "minigrid", "--episodes", "1",
-                      "--checkpoints", "4")
-    assert "0 tables exist, 2 to write" in done.stdout
+    main = load_recipe("eval_snapshots").main  # the rest in this process
+    assert main([str(tree), "--out", str(out), "--suites", "minigrid", "--episodes", "1", "--checkpoints", "4"]) == 0
+    assert "0 tables exist, 2 to write" in capsys.readouterr().out
     assert sorted(p.name for p in out.iterdir()) == ["minigrid_accel_4.csv", "minigrid_dr_4.csv"]
     rows = read_csv(out / "minigrid_accel_4.csv")
-    expected = evaluate_runs([load_run(runs["accel"])], "minigrid", 1, checkpoints=[4], progress=False)
-    assert [(r["env"], float(r["return"]), int(r["length"])) for r in rows] == \
+    assert len(rows) == len(load_suite("minigrid"))  # 1 episode of each maze
+    # each maze's episodes do not depend on the others (test above): check two of them
+    expected = evaluate_runs([load_run(runs["accel"])], "minigrid", 1, checkpoints=[4], envs=ENVS, progress=False)
+    assert [(r["env"], float(r["return"]), int(r["length"])) for r in rows if r["env"] in ENVS] == \
         [(r["env"], r["return"], r["length"]) for r in expected]
     stamp = (out / "minigrid_accel_4.csv").stat().st_mtime_ns
-    again = run_recipe("eval_snapshots", str(tree), "--out", str(out), "--suites", "minigrid", "--episodes", "1",
-                       "--checkpoints", "2", "4", "--dry-run")
-    assert "2 tables exist, 2 to write" in again.stdout and "accel @ 2 on minigrid" in again.stdout
+    assert main([str(tree), "--out", str(out), "--suites", "minigrid", "--episodes", "1", "--checkpoints", "2", "4",
+                 "--dry-run"]) == 0
+    again = capsys.readouterr().out
+    assert "2 tables exist, 2 to write" in again and "accel @ 2 on minigrid" in again
     assert (out / "minigrid_accel_4.csv").stat().st_mtime_ns == stamp
-    bad = run_recipe("eval_snapshots", str(tmp_path / "empty"), "--out", str(out), check=False)
-    assert bad.returncode == 2 and "does not exist" in bad.stderr
+    assert main([str(tmp_path / "empty"), "--out", str(out)]) == 2
+    assert "does not exist" in capsys.readouterr().err
     (tmp_path / "empty").mkdir()
-    bad = run_recipe("eval_snapshots", str(tmp_path / "empty"), "--out", str(out), check=False)
-    assert bad.returncode == 2 and "holds no run dirs" in bad.stderr
+    assert main([str(tmp_path / "empty"), "--out", str(out)]) == 2
+    assert "holds no run dirs" in capsys.readouterr().err
 
 
 # ------------------------------------------------------------------ report

@@ -74,6 +74,9 @@ def test_every_problem_is_reported_at_once_and_cross_key_rules_follow():
                         "eval.terrains must be a non-empty list of names from ['BipedalWalker-v3', "
                         "'BipedalWalkerHardcore-v3', 'Stairs', 'PitGap', 'Stump', 'Roughness']; got unknown names "
                         "['Stairz']"]
+    problems = MAZE_SCHEMA.check(recipe_config("traced_maze", "eval.suite=perfect_maze", "eval.envs=[FourRooms]"))
+    assert problems == ["eval.envs must be a non-empty list of names from ['PerfectMazeLarge', 'PerfectMazeXL']; "
+                        "got unknown names ['FourRooms']"]  # a minigrid maze, not of this suite
 
 
 def test_the_factories_refuse_a_bad_config_before_building():

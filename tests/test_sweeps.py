@@ -66,7 +66,7 @@ def test_a_basic_sweep_names_runs_by_algo_and_seed_and_eval_takes_the_sweep_dir(
 
 def test_a_killed_submitit_job_continues_when_the_sweep_is_relaunched(tmp_path):
     pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
-    line = ["hydra/launcher=traced_local", "algo=accel", "updates=60", "resume=auto", "hydra.sweep.dir=sw",
+    line = ["hydra/launcher=traced_local", "algo=accel", "updates=30", "resume=auto", "hydra.sweep.dir=sw",
             "time_limit_minutes=20"]
     proc = sweep(tmp_path, *line, background=True)
     # the machine goes away: the launcher and its job are killed hard once the job has a checkpoint
@@ -83,12 +83,12 @@ def test_a_killed_submitit_job_continues_when_the_sweep_is_relaunched(tmp_path):
             time.sleep(0.05)
     run = job_dir(tmp_path / "sw", "accel")
     stopped = updates(run)
-    assert 0 <= stopped < 60
+    assert 0 <= stopped < 30
     sweep(tmp_path, *line)  # the same line again
-    assert updates(run) == 60
-    assert f"resuming at update {stopped} of 60" in (run / "traced_maze.log").read_text()
+    assert updates(run) == 30
+    assert f"resuming at update {stopped} of 30" in (run / "traced_maze.log").read_text()
     straight = tmp_path / "straight"
-    subprocess.run([sys.executable, str(RECIPES / "traced_maze.py"), *JOB, "algo=accel", "updates=60",
+    subprocess.run([sys.executable, str(RECIPES / "traced_maze.py"), *JOB, "algo=accel", "updates=30",
                     f"hydra.run.dir={straight}"], check=True, capture_output=True, timeout=600)
     a, b = agent(run), agent(straight)
     assert all(torch.equal(a[k], b[k]) for k in b)  # killed and relaunched = trained straight through

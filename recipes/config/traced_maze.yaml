@@ -101,6 +101,7 @@ eval:
   interval: 250       # PPO updates between evaluations; 0 = off
   episodes: 10
   suite: minigrid
+  envs: null          # a list of the suite's maze names to evaluate on; null: the whole suite
   deterministic: false
 
 logger:

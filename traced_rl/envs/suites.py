@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from traced_rl.envs.maze import suite as _maze
 
-__all__ = ["SUITES", "load_suite"]
+__all__ = ["SUITES", "load_suite", "suite_subset"]
 
 _BIPEDAL_SUITES: tuple[str, ...] = ("bipedal",)  # traced_rl.envs.bipedal.suite.SUITES
 SUITES: tuple[str, ...] = (*_maze.SUITES, *_BIPEDAL_SUITES)
@@ -26,3 +26,17 @@ def load_suite(name: str) -> dict:
 
         return load_bipedal(name)
     raise ValueError(f"unknown suite {name!r}; valid suites: {', '.join(SUITES)}")
+
+
+def suite_subset(name: str, only: list[str] | None, *, key: str) -> dict:
+    """``load_suite(name)``, restricted to the entries ``only`` names (in that order) when it is
+    not ``None``; a ``ValueError`` naming ``key`` (the config key or flag that gave ``only``)
+    for an empty list or names the suite does not have."""
+    suite = load_suite(name)
+    if only is None:
+        return suite
+    unknown = [n for n in only if n not in suite]
+    if unknown or not only:
+        got = f"unknown names {unknown}" if unknown else "an empty list"
+        raise ValueError(f"{key} must be a non-empty list of names from {list(suite)}; got {got}")
+    return {n: suite[n] for n in only}

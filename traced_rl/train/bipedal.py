@@ -247,14 +247,6 @@ def build_bipedal_run(cfg: dict) -> BipedalRun:
 def eval_suite(cfg: dict) -> dict:
     """The held-out entries the recipe evaluates on: ``eval.suite``, restricted to
     ``eval.terrains`` when given (``ValueError`` naming ``eval.terrains`` for unknown names)."""
-    from traced_rl.envs.suites import load_suite
+    from traced_rl.envs.suites import suite_subset
 
-    suite = load_suite(cfg["eval"]["suite"])
-    names = cfg["eval"].get("terrains")
-    if names is None:
-        return suite
-    unknown = [n for n in names if n not in suite]
-    if unknown or not names:
-        got = f"unknown names {unknown}" if unknown else "an empty list"
-        raise ValueError(f"eval.terrains must be a non-empty list of names from {list(suite)}; got {got}")
-    return {n: suite[n] for n in names}
+    return suite_subset(cfg["eval"]["suite"], cfg["eval"].get("terrains"), key="eval.terrains")

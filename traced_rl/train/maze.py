@@ -31,6 +31,7 @@ from traced_rl.envs.maze import (
 from traced_rl.envs.maze.adversary import MazeAdversaryEnv
 from traced_rl.envs.maze.rollout import MazeRollout
 from traced_rl.envs.maze.suite import SUITES as MAZE_SUITES
+from traced_rl.envs.suites import suite_subset
 from traced_rl.scoring import ImageTransitionModel
 from traced_rl.train import common
 from traced_rl.train.checkpoint import (
@@ -63,7 +64,7 @@ from traced_rl.train.schema import (
 )
 
 __all__ = ["MazeRun", "MAZE_SCHEMA", "PRESET_DEFAULTS", "resolve_preset", "build_maze_agent", "build_maze_run", "run_state", "load_run_state",
-           "save_checkpoint", "load_checkpoint", "RESUME_IGNORED_KEYS"]
+           "save_checkpoint", "load_checkpoint", "RESUME_IGNORED_KEYS", "eval_suite"]
 
 
 @dataclass
@@ -102,6 +103,11 @@ def _across_keys(cfg: dict) -> list[str]:
     if not e["max_walls"] <= interior - 1:
         problems.append(f"env.max_walls={e['max_walls']}: must be <= {interior - 1} for env.size={e['size']} "
                         f"(the interior has {interior} cells)")
+    if cfg["eval"]["envs"] is not None:
+        try:
+            eval_suite(cfg)
+        except ValueError as err:
+            problems.append(str(err))
     if loss["minibatches"] > c["num_envs"]:
         problems.append(f"loss.minibatches={loss['minibatches']}: must be <= collector.num_envs ({c['num_envs']}): "
                         "the maze student's minibatches are whole rows (one env's rollout)")
@@ -124,13 +130,19 @@ MAZE_SCHEMA = Schema("maze", merge_keys(COMMON_KEYS, {
     "level_buffer": {"reject_unsolvable": Key(bool)},
     "agent": {"hidden_size": POSITIVE_INT,
               "heads": Key(list, item=POSITIVE_INT, null="the preset decides: paper [32, 32], reference [32]")},
-    "eval": {"suite": Key(str, choices=MAZE_SUITES)},
+    "eval": {"suite": Key(str, choices=MAZE_SUITES), "envs": Key(list, item=Key(str), null="the whole suite")},
     "logger": {"image_interval": COUNT},
     "sfl": {"pool": POSITIVE_INT, "keep": POSITIVE_INT, "episodes": POSITIVE_INT, "interval": POSITIVE_INT,
             "share": UNIT, "chunk": POSITIVE_INT},
     "paired": {"n_clutter": COUNT, "z_dim": COUNT, "lr": Key(float, min=0, min_open=True),
                "entropy_coef": Key(float, min=0), "epochs": POSITIVE_INT, "minibatches": POSITIVE_INT},
 }), cross=(_across_keys,))
+
+
+def eval_suite(cfg: dict) -> dict:
+    """The held-out mazes the recipe evaluates on: ``eval.suite``, restricted to ``eval.envs``
+    when given (``ValueError`` naming ``eval.envs`` for unknown names)."""
+    return suite_subset(cfg["eval"]["suite"], cfg["eval"].get("envs"), key="eval.envs")
 
 
 def resolve_preset(cfg: dict) -> dict:
