@@ -47,10 +47,10 @@ def test_probability_of_improvement_equals_rliable_and_orders_the_algorithms():
     from rliable import metrics
 
     s = synthetic()
-    ours = probability_of_improvement(s["traced"], s["accel"], reps=500, seed=1)
+    ours = probability_of_improvement(s["traced"], s["accel"], reps=100, seed=1)  # rliable is slow: 100 resamples check equality as well
     np.random.seed(1)
     point, ci = rly.get_interval_estimates({"p": (s["traced"], s["accel"])}, metrics.probability_of_improvement,
-                                           reps=500)
+                                           reps=100)
     assert ours == pytest.approx((float(np.ravel(point["p"])[0]), *map(float, np.ravel(ci["p"]))))
     assert ours[0] > 0.5  # traced's synthetic scores are shifted up
     equal = probability_of_improvement(s["accel"], s["accel"], reps=200)
