@@ -49,7 +49,6 @@ from traced_rl.envs.bipedal import (
     make_parallel_bipedal_env,
 )
 from traced_rl.envs.bipedal.rollout import BipedalRollout
-from traced_rl.envs.bipedal.suite import _ALL as HELD_OUT_TERRAINS
 from traced_rl.envs.bipedal.suite import SOLVED_THRESHOLD
 from traced_rl.envs.bipedal.suite import SUITES as BIPEDAL_SUITES
 from traced_rl.envs.transforms import ReturnScaling
@@ -162,12 +161,11 @@ def _across_keys(cfg: dict) -> list[str]:
     if cfg["loss"]["minibatches"] > steps:
         problems.append(f"loss.minibatches={cfg['loss']['minibatches']}: must be <= the steps of a rollout "
                         f"(collector.num_envs x collector.rollout_length = {steps})")
-    names = cfg["eval"]["terrains"]
-    if names is not None:
-        unknown = [t for t in names if t not in HELD_OUT_TERRAINS]
-        if unknown or not names:
-            got = f"unknown names {unknown}" if unknown else "an empty list"
-            problems.append(f"eval.terrains must be a non-empty list of names from {list(HELD_OUT_TERRAINS)}; got {got}")
+    if cfg["eval"]["terrains"] is not None:
+        try:
+            eval_suite(cfg)
+        except ValueError as err:
+            problems.append(str(err))
     return problems
 
 
