@@ -1,12 +1,15 @@
 """Zero-shot evaluation speed: what ``python -m traced_rl.eval`` spends per checkpoint on the maze.
 
-A trained snapshot (``--run``, e.g. ``runs/learning_maze/traced_seed0``) or, without one, a
-fresh paper-config student (its episodes mostly run to the step limit: the slow case) plays
-``--episodes`` episodes of each ``minigrid`` maze through the CLI's own
-:func:`~traced_rl.eval.cli.evaluate_runs` path (:func:`~traced_rl.eval.heldout.run_episodes`).
-Rows: 1 and 2 torch threads, interleaved round by round; the median of ``--rounds``.
+A trained snapshot (``--run``, e.g. ``results/maze/traced_seed0``, ``--updates`` picks the
+snapshot) or, without one, a fresh paper-config student (its episodes mostly run to the step
+limit: the slow case) plays ``--episodes`` episodes of each maze of ``--suite`` through the
+CLI's own :func:`~traced_rl.eval.heldout.run_episodes`, once with the fused maze loop
+(``MazeRollout.first_episodes``, the default) and once with TorchRL's step loop
+(``fused=False``, the baseline), at 1 and 2 torch threads, interleaved round by round;
+the median of ``--rounds``. Both loops must return the same numbers: the benchmark checks it.
 
-    python benchmarks/eval_speed.py [--run runs/learning_maze/traced_seed0] [--episodes 100] [--rounds 3]
+    python benchmarks/eval_speed.py [--run results/maze/traced_seed0 --updates 10000]
+                                    [--suite minigrid] [--episodes 100] [--rounds 3] [--threads 1 2]
 """
 
 from __future__ import annotations
@@ -35,41 +38,50 @@ def fresh_student() -> Student:
     return Student(0, agent.actor_step, lambda: [agent.primer()], agent)
 
 
-def one_pass(student: Student, episodes: int) -> tuple[float, int]:
-    """Seconds for every maze of the suite and the steps of the evaluated episodes (the sum of
-    their lengths; slots whose episode ended early keep stepping until the batch is done)."""
-    steps = 0
+def one_pass(student: Student, suite: str, episodes: int, fused: bool) -> tuple[float, int, list]:
+    """Seconds for every maze of the suite, the steps of the evaluated episodes (the sum of
+    their lengths; slots whose episode ended early keep stepping until the batch is done) and
+    each maze's returns (to check the loops agree)."""
+    steps, returns = 0, []
     start = time.perf_counter()
-    for entry in load_suite("minigrid").values():
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(0)
-            stats = run_episodes(student.actor, entry, episodes, env_transforms=student.env_transforms)
+    for entry in load_suite(suite).values():
+        stats = run_episodes(student.actor, entry, episodes, env_transforms=student.env_transforms, fused=fused)
         steps += int(stats["length"].sum())
-    return time.perf_counter() - start, steps
+        returns.append(stats["return"])
+    return time.perf_counter() - start, steps, returns
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--run", type=Path, default=None, help="a maze run dir (default: a fresh student)")
+    parser.add_argument("--updates", type=int, default=None, help="the run's snapshot (default: its latest)")
+    parser.add_argument("--suite", default="minigrid")
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="torch thread counts to time")
     args = parser.parse_args()
-    student = load_student(load_run(args.run)) if args.run else fresh_student()
+    student = load_student(load_run(args.run), args.updates) if args.run else fresh_student()
     what = f"{args.run} @ {student.updates} updates" if args.run else "a fresh paper-config student"
-    times: dict[int, list[float]] = {1: [], 2: []}
-    steps = 0
+    cases = [(threads, fused) for threads in args.threads for fused in (False, True)]
+    times: dict[tuple[int, bool], list[float]] = {case: [] for case in cases}
+    steps, reference = 0, None
     for _ in range(args.rounds):
-        for threads in times:
+        for threads, fused in cases:
             torch.set_num_threads(threads)
-            seconds, steps = one_pass(student, args.episodes)
-            times[threads].append(seconds)
-    print(f"maze eval of {what}: 12 minigrid mazes x {args.episodes} episodes, {steps} episode steps per pass; "
+            seconds, steps, returns = one_pass(student, args.suite, args.episodes, fused)
+            if reference is None:
+                reference = returns
+            elif not all(torch.equal(a, b) for a, b in zip(reference, returns, strict=True)):
+                raise SystemExit(f"threads={threads} fused={fused} returned other numbers than the first pass")
+            times[(threads, fused)].append(seconds)
+    print(f"maze eval of {what}: {args.suite} x {args.episodes} episodes, {steps:,} episode steps per pass; "
           f"{platform.processor() or platform.machine()}, median of {args.rounds}")
-    print("| threads | s per checkpoint | episode steps/s |")
-    print("|---:|---:|---:|")
-    for threads, ts in times.items():
-        med = statistics.median(ts)
-        print(f"| {threads} | {med:.1f} | {steps / med:,.0f} |")
+    print("| threads | loop | s per checkpoint | episode steps/s | vs TorchRL's loop |")
+    print("|---:|---|---:|---:|---:|")
+    for threads, fused in cases:
+        med = statistics.median(times[(threads, fused)])
+        base = statistics.median(times[(threads, False)])
+        print(f"| {threads} | {'fused' if fused else 'TorchRL'} | {med:.1f} | {steps / med:,.0f} | {base / med:.2f}x |")
 
 
 if __name__ == "__main__":

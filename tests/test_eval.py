@@ -15,6 +15,7 @@ from traced_rl.agents import MazeAgentConfig, make_maze_agent
 from traced_rl.envs.maze import MazeEnv, get_maze
 from traced_rl.envs.maze.generators import EmptyRoomGenerator
 from traced_rl.eval import evaluate_suite, first_episode_stats
+from traced_rl.eval.heldout import _first_episodes
 
 
 def test_first_episode_stats_hand_built():
@@ -124,19 +125,26 @@ class SmallRoom:
         return MazeEnv(num_envs, 5, device=device, seed=seed, max_steps=self.max_steps, view_size=5)
 
 
+@pytest.mark.parametrize("policy", ["actor", "actor_step"])
 @pytest.mark.parametrize("maze", ["SmallRoom", "FourRooms"])
-def test_slots_protocol_equals_the_full_rollout_on_mazes(maze):
+def test_slots_protocol_equals_the_full_rollout_on_mazes(maze, policy, monkeypatch):
     """The "slots" protocol steps without keeping the rollout (the XL perfect maze's would not
     fit in memory); what it returns is what a kept rollout gives: an untrained LSTM student
-    (recurrent state through the primer), slots that end at different steps or not at all."""
-    from traced_rl.eval import run_episodes
+    (recurrent state through the primer), slots that end at different steps or not at all.
+    ``agent.actor`` goes through TorchRL's step loop, the fused ``agent.actor_step`` (what the
+    recipe and the eval CLI pass) through ``MazeRollout.first_episodes``."""
+    from traced_rl.eval import heldout, run_episodes
 
     torch.manual_seed(0)
     agent = make_maze_agent(MazeAgentConfig(hidden_size=16, heads=(8,)))
+    actor = getattr(agent, policy)
     entry = SmallRoom() if maze == "SmallRoom" else get_maze(maze)
     primer = lambda: [agent.primer()]  # noqa: E731
-    out = run_episodes(agent.actor, entry, 16, seed=3, env_transforms=primer)
-    expect = _rollout_oracle(agent.actor, entry, 16, 3, env_transforms=primer)
+    generic = []
+    monkeypatch.setattr(heldout, "_first_episodes", lambda *a: generic.append(1) or _first_episodes(*a))
+    out = run_episodes(actor, entry, 16, seed=3, env_transforms=primer)
+    assert len(generic) == (policy == "actor")  # which loop ran
+    expect = _rollout_oracle(actor, entry, 16, 3, env_transforms=primer)
     assert torch.equal(out["return"], expect["return"]) and torch.equal(out["length"], expect["length"])
     assert torch.equal(out["solved"], expect["ended"] & (expect["return"] > 0))
     if maze == "SmallRoom":  # the case that tells: solved at several different steps, and timed out

@@ -84,6 +84,11 @@ def test_fused_rollout_refuses_other_envs_and_bad_starts():
         MazeRollout(other, agent.actor_step)
     with pytest.raises(ValueError, match="needs a policy with act"):
         MazeRollout(env, agent.actor)
+    from torchrl.modules import set_recurrent_mode
+
+    assert MazeRollout.mismatch(env, agent.actor_step) is None
+    with set_recurrent_mode(True):  # PPO's sequence mode: the step-by-step loop would be wrong
+        assert "out of recurrent mode" in MazeRollout.mismatch(env, agent.actor_step)
     rollout = MazeRollout(env, agent.actor_step)
     td = env.reset()
     td["done"][1] = True
@@ -91,6 +96,10 @@ def test_fused_rollout_refuses_other_envs_and_bad_starts():
         rollout(4, td)
     with pytest.raises(ValueError, match="steps must be >= 1"):
         rollout(0, env.reset())
+    with pytest.raises(ValueError, match="max_steps must be >= 1"):
+        rollout.first_episodes(0, env.reset())
+    with pytest.raises(ValueError, match=r"got done slots \[1\]"):
+        rollout.first_episodes(4, td)
 
 
 def assert_same_state(x, y, where="state"):

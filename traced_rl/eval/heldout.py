@@ -45,6 +45,7 @@ from tensordict import TensorDictBase
 from torchrl.envs import Compose, InitTracker, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
+from traced_rl.envs.maze.rollout import MazeRollout
 from traced_rl.envs.suites import load_suite
 
 __all__ = ["PROTOCOLS", "OFFICIAL_WORKERS", "check_protocol", "run_episodes", "evaluate_entry", "evaluate_maze", "evaluate_suite",
@@ -100,7 +101,7 @@ def _close(env: TransformedEnv) -> None:
 
 def run_episodes(actor, entry: Any, episodes: int, *, seed: int = 0, deterministic: bool = False,
                  env_transforms: Callable[[], list] | None = None, device: str | torch.device = "cpu",
-                 protocol: str = "slots", workers: int = OFFICIAL_WORKERS) -> dict[str, torch.Tensor]:
+                 protocol: str = "slots", workers: int = OFFICIAL_WORKERS, fused: bool = True) -> dict[str, torch.Tensor]:
     """Play ``episodes`` episodes of one held-out entry (maze or terrain) and return each
     one's ``return``, ``length`` (``float[episodes]``), ``solved`` (``bool[episodes]``: ended
     with a return above the entry's ``solved_threshold``) and ``slot`` (``int64[episodes]``:
@@ -118,6 +119,10 @@ def run_episodes(actor, entry: Any, episodes: int, *, seed: int = 0, determinist
             student); ``InitTracker`` is always added.
         protocol: ``"slots"`` or ``"official"`` (:data:`PROTOCOLS`).
         workers: env slots of the ``"official"`` protocol (default 2); unused by ``"slots"``.
+        fused: under ``"slots"``, play the maze student (``MazeAgent.actor_step`` in a maze
+            env with its primer) with :meth:`~traced_rl.envs.maze.rollout.MazeRollout.first_episodes`
+            instead of TorchRL's step loop: the same numbers (tested equal), without the
+            per-step TensorDict work. ``False``: TorchRL's loop for every policy.
     """
     check_protocol(protocol, workers)
     if episodes < 1:
@@ -131,7 +136,10 @@ def run_episodes(actor, entry: Any, episodes: int, *, seed: int = 0, determinist
         mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
         with torch.random.fork_rng(devices=[]), torch.no_grad(), set_exploration_type(mode):
             torch.manual_seed(seed)  # the policy's samples: the same for this entry whatever ran before
-            stats = _first_episodes(env, actor, td, int(entry.max_steps))
+            if fused and MazeRollout.mismatch(env, actor) is None:  # the maze student: the same numbers, faster
+                stats = MazeRollout(env, actor).first_episodes(int(entry.max_steps), td)
+            else:
+                stats = _first_episodes(env, actor, td, int(entry.max_steps))
     finally:
         _close(env)
     solved = stats["ended"] & (stats["return"] > getattr(entry, "solved_threshold", 0.0))

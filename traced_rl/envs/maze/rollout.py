@@ -35,6 +35,11 @@ __all__ = ["MazeRollout"]
 _ENV_KEYS = ("image", "direction", "level_id")
 
 
+def _state_keys(actor) -> tuple[str, str]:
+    """The policy's recurrent state keys (``recurrent_state_h``, ``_c``), read off its LSTM."""
+    return tuple(k if isinstance(k, str) else k[-1] for k in actor.lstm.in_keys[1:3])
+
+
 class MazeRollout:
     """A drop-in for ``env.rollout(steps, actor, tensordict=td, break_when_any_done=False,
     auto_reset=False)`` (see the module docstring).
@@ -47,35 +52,82 @@ class MazeRollout:
     """
 
     def __init__(self, env: TransformedEnv, actor):
-        if not isinstance(env, TransformedEnv) or not isinstance(env.base_env, MazeEnv):
-            raise ValueError(f"MazeRollout needs a TransformedEnv around a MazeEnv, got {type(env).__name__}")
-        kinds = [type(t) for t in env.transform]
-        if kinds != [InitTracker, TensorDictPrimer]:
-            raise ValueError(f"MazeRollout needs the transforms InitTracker, TensorDictPrimer (the LSTM's primer); "
-                             f"got {', '.join(k.__name__ for k in kinds)}")
-        if not (hasattr(actor, "act") and hasattr(actor, "lstm")):
-            raise ValueError(f"MazeRollout needs a policy with act() and lstm (MazeActorStep), got {type(actor).__name__}")
-        tracker, primer = env.transform[0], env.transform[1]
-        self.init_key = tracker.init_key
-        self.h_key, self.c_key = (k if isinstance(k, str) else k[-1] for k in actor.lstm.in_keys[1:3])
-        if sorted(primer.primers.keys()) != sorted([self.h_key, self.c_key]):
-            raise ValueError(f"the primer's keys {sorted(primer.primers.keys())} are not the policy's states "
-                             f"{[self.h_key, self.c_key]}")
+        why = self.mismatch(env, actor)
+        if why is not None:
+            raise ValueError(why)
+        self.init_key = env.transform[0].init_key
+        self.h_key, self.c_key = _state_keys(actor)
         self.env, self.base, self.actor = env, env.base_env, actor
         self.log_prob_key = getattr(actor, "log_prob_key", "action_log_prob")
+
+    @staticmethod
+    def mismatch(env, actor) -> str | None:
+        """Why ``MazeRollout(env, actor)`` would be refused, or ``None`` if it fits."""
+        if not isinstance(env, TransformedEnv) or not isinstance(env.base_env, MazeEnv):
+            return f"MazeRollout needs a TransformedEnv around a MazeEnv, got {type(env).__name__}"
+        kinds = [type(t) for t in env.transform]
+        if kinds != [InitTracker, TensorDictPrimer]:
+            return (f"MazeRollout needs the transforms InitTracker, TensorDictPrimer (the LSTM's primer); "
+                    f"got {', '.join(k.__name__ for k in kinds)}")
+        if not (hasattr(actor, "act") and hasattr(actor, "lstm")):
+            return f"MazeRollout needs a policy with act() and lstm (MazeActorStep), got {type(actor).__name__}"
+        if actor.lstm.recurrent_mode:
+            return "MazeRollout needs the policy's LSTM out of recurrent mode (one step at a time)"
+        keys = sorted(env.transform[1].primers.keys())
+        if keys != sorted(_state_keys(actor)):
+            return f"the primer's keys {keys} are not the policy's states {list(_state_keys(actor))}"
+        return None
+
+    def _start(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, ...]:
+        """``image, direction, level_id, is_init, h, c`` of a reset tensordict (no slot done)."""
+        n = self.base.num_envs
+        done0 = tensordict.get("done")
+        if bool(done0.any()):
+            raise ValueError("MazeRollout starts from a reset tensordict (no slot done); got done slots "
+                             f"{done0.reshape(n).nonzero().squeeze(-1).tolist()}")
+        return (*(tensordict.get(k) for k in _ENV_KEYS), tensordict.get(self.init_key),
+                tensordict.get(self.h_key), tensordict.get(self.c_key))
+
+    def first_episodes(self, max_steps: int, tensordict: TensorDictBase) -> dict[str, torch.Tensor]:
+        """Each slot's first episode from the reset ``tensordict`` ``[N]``: ``return float[N]``,
+        ``length float[N]`` and ``ended bool[N]``, as the held-out evaluation's TorchRL loop
+        (:func:`traced_rl.eval.heldout.run_episodes`, ``"slots"``) returns them, with the
+        same policy draws (tested equal).
+
+        As there, every slot is stepped until no first episode is going on or ``max_steps``
+        steps were taken (a slot whose episode ended keeps moving, unseen, because the env
+        steps all its slots), nothing is kept but the sums, and nothing auto-resets: a first
+        episode that did not end counts as unsolved with return 0 and length ``max_steps``.
+        """
+        if max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+        base, n = self.base, self.base.num_envs
+        image, direction, _, is_init, h, c = self._start(tensordict)
+        hidden = h.shape[-1]
+        conv = self.actor.encoder.dense_conv() if hasattr(self.actor.encoder, "dense_conv") else None
+        ret = torch.zeros(n, dtype=torch.float64)  # [N] return of each slot's first episode so far
+        length = torch.zeros(n, dtype=torch.int64)  # [N] its steps so far
+        active = torch.ones(n, dtype=torch.bool)  # [N] slots whose first episode is going on
+        false = torch.zeros(n, 1, dtype=torch.bool, device=base.device)
+        for _ in range(max_steps):
+            _, h, c, _, action, _ = self.actor.act(image, direction, is_init, h, c, conv)
+            reward, terminated, truncated = base._advance(action)
+            ret += torch.where(active, reward.reshape(n).cpu().double(), 0.0)
+            length += active.long()
+            active &= ~(terminated | truncated).reshape(n).cpu()
+            if not bool(active.any()):
+                break
+            h, c = h.view(n, 1, hidden), c.view(n, 1, hidden)
+            image, direction, is_init = base._observe(), base._s.dir.clone(), false
+        ended = ~active
+        return {"return": torch.where(ended, ret, 0.0).float(), "length": length.float(), "ended": ended}
 
     def __call__(self, steps: int, tensordict: TensorDictBase) -> TensorDictBase:
         """``tensordict``: the env's reset output ``[N]``; returns the ``[N, steps]`` batch."""
         if steps < 1:
             raise ValueError(f"steps must be >= 1, got {steps}")
         base, n = self.base, self.base.num_envs
-        done0 = tensordict.get("done")
-        if bool(done0.any()):
-            raise ValueError("MazeRollout starts from a reset tensordict (no slot done); got done slots "
-                             f"{done0.reshape(n).nonzero().squeeze(-1).tolist()}")
-        image, direction, level_id = (tensordict.get(k) for k in _ENV_KEYS)
-        is_init = tensordict.get(self.init_key)
-        h, c = tensordict.get(self.h_key), tensordict.get(self.c_key)  # [N, 1, H]
+        image, direction, level_id, is_init, h, c = self._start(tensordict)  # h, c: [N, 1, H]
         hidden = h.shape[-1]
         false = torch.zeros(n, 1, dtype=torch.bool, device=base.device)
         root = {k: [] for k in (*_ENV_KEYS, self.init_key, self.h_key, self.c_key, "embed", "features", "logits",
