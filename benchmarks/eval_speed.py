@@ -10,6 +10,7 @@ the median of ``--rounds``. Both loops must return the same numbers: the benchma
 
     python benchmarks/eval_speed.py [--run results/maze/traced_seed0 --updates 10000]
                                     [--suite minigrid] [--episodes 100] [--rounds 3] [--threads 1 2]
+                                    [--protocol official --workers 2]
 """
 
 from __future__ import annotations
@@ -38,14 +39,16 @@ def fresh_student() -> Student:
     return Student(0, agent.actor_step, lambda: [agent.primer()], agent)
 
 
-def one_pass(student: Student, suite: str, episodes: int, fused: bool) -> tuple[float, int, list]:
+def one_pass(student: Student, suite: str, episodes: int, fused: bool, protocol: str,
+             workers: int) -> tuple[float, int, list]:
     """Seconds for every maze of the suite, the steps of the evaluated episodes (the sum of
     their lengths; slots whose episode ended early keep stepping until the batch is done) and
     each maze's returns (to check the loops agree)."""
     steps, returns = 0, []
     start = time.perf_counter()
     for entry in load_suite(suite).values():
-        stats = run_episodes(student.actor, entry, episodes, env_transforms=student.env_transforms, fused=fused)
+        stats = run_episodes(student.actor, entry, episodes, env_transforms=student.env_transforms, fused=fused,
+                             protocol=protocol, workers=workers)
         steps += int(stats["length"].sum())
         returns.append(stats["return"])
     return time.perf_counter() - start, steps, returns
@@ -58,6 +61,8 @@ def main() -> None:
     parser.add_argument("--suite", default="minigrid")
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--protocol", choices=["slots", "official"], default="slots")
+    parser.add_argument("--workers", type=int, default=2, help="env slots of --protocol official")
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="torch thread counts to time")
     args = parser.parse_args()
     student = load_student(load_run(args.run), args.updates) if args.run else fresh_student()
@@ -68,13 +73,14 @@ def main() -> None:
     for _ in range(args.rounds):
         for threads, fused in cases:
             torch.set_num_threads(threads)
-            seconds, steps, returns = one_pass(student, args.suite, args.episodes, fused)
+            seconds, steps, returns = one_pass(student, args.suite, args.episodes, fused, args.protocol, args.workers)
             if reference is None:
                 reference = returns
             elif not all(torch.equal(a, b) for a, b in zip(reference, returns, strict=True)):
                 raise SystemExit(f"threads={threads} fused={fused} returned other numbers than the first pass")
             times[(threads, fused)].append(seconds)
-    print(f"maze eval of {what}: {args.suite} x {args.episodes} episodes, {steps:,} episode steps per pass; "
+    protocol = args.protocol + (f" ({args.workers} slots)" if args.protocol == "official" else "")
+    print(f"maze eval of {what}: {args.suite} x {args.episodes} episodes, {protocol}, {steps:,} episode steps per pass; "
           f"{platform.processor() or platform.machine()}, median of {args.rounds}")
     print("| threads | loop | s per checkpoint | episode steps/s | vs TorchRL's loop |")
     print("|---:|---|---:|---:|---:|")

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import ast
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
@@ -151,6 +151,46 @@ def test_slots_protocol_equals_the_full_rollout_on_mazes(maze, policy, monkeypat
         solved_at = out["length"][out["solved"]]
         assert solved_at.unique().numel() >= 3 and (~out["solved"]).any()
         assert torch.equal(out["length"][~out["solved"]], torch.full_like(out["length"][~out["solved"]], 20.0))
+
+
+@dataclass(frozen=True)
+class AskingRoom(SmallRoom):
+    """:class:`SmallRoom` that records every ``levels(n, seed)`` it is asked for."""
+
+    asked: list = field(default_factory=list)
+
+    def levels(self, n: int, seed: int = 0):
+        self.asked.append((n, seed))
+        return super().levels(n, seed)
+
+
+@pytest.mark.parametrize("workers", [1, 3])
+def test_official_protocol_fused_equals_torchrl_loop(workers, monkeypatch):
+    """The "official" protocol plays the maze student through ``MazeRollout.play``: the same
+    episodes (returns, lengths, finishing slots) and the same fresh levels asked for as
+    TorchRL's step-and-reset loop (``fused=False``), with episodes that end at different
+    steps (solved or timed out) and slots restarting with fresh levels and a zero LSTM state."""
+    from traced_rl.eval import heldout, run_episodes
+
+    torch.manual_seed(0)
+    agent = make_maze_agent(MazeAgentConfig(hidden_size=16, heads=(8,)))
+    generic = []
+    real = heldout._torchrl_steps
+    monkeypatch.setattr(heldout, "_torchrl_steps", lambda *a: generic.append(1) or real(*a))
+    results = []
+    for fused in (False, True):
+        entry = AskingRoom()
+        out = run_episodes(agent.actor_step, entry, 40, seed=2, protocol="official", workers=workers,
+                           env_transforms=lambda: [agent.primer()], fused=fused)
+        results.append((out, entry.asked))
+    assert len(generic) == 1  # only fused=False took TorchRL's loop
+    (ref, ref_asked), (got, got_asked) = results
+    for key in ("return", "length", "solved", "slot"):
+        assert torch.equal(ref[key], got[key]), key
+    assert got_asked == ref_asked and len(ref_asked) > 5  # the first levels, then one draw per reset step
+    assert ref["solved"].any() and (~ref["solved"]).any() and ref["length"][ref["solved"]].unique().numel() >= 2
+    if workers == 3:
+        assert set(ref["slot"].tolist()) == {0, 1, 2}
 
 
 def test_slots_protocol_equals_the_full_rollout_on_a_terrain():

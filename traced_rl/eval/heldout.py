@@ -37,7 +37,8 @@ others, and the recipe's ``eval/`` metrics at a checkpoint equal what
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from itertools import islice
 from typing import Any
 
 import torch
@@ -119,17 +120,18 @@ def run_episodes(actor, entry: Any, episodes: int, *, seed: int = 0, determinist
             student); ``InitTracker`` is always added.
         protocol: ``"slots"`` or ``"official"`` (:data:`PROTOCOLS`).
         workers: env slots of the ``"official"`` protocol (default 2); unused by ``"slots"``.
-        fused: under ``"slots"``, play the maze student (``MazeAgent.actor_step`` in a maze
-            env with its primer) with :meth:`~traced_rl.envs.maze.rollout.MazeRollout.first_episodes`
-            instead of TorchRL's step loop: the same numbers (tested equal), without the
-            per-step TensorDict work. ``False``: TorchRL's loop for every policy.
+        fused: play the maze student (``MazeAgent.actor_step`` in a maze env with its
+            primer) with :class:`~traced_rl.envs.maze.rollout.MazeRollout`'s loops
+            (``first_episodes`` for ``"slots"``, ``play`` for ``"official"``) instead of
+            TorchRL's step loop: the same numbers (tested equal), without the per-step
+            TensorDict work. ``False``: TorchRL's loop for every policy.
     """
     check_protocol(protocol, workers)
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if protocol == "official":
         return _run_official(actor, entry, episodes, workers, seed=seed, deterministic=deterministic,
-                             env_transforms=env_transforms, device=device)
+                             env_transforms=env_transforms, device=device, fused=fused)
     env = _eval_env(entry, episodes, seed, env_transforms, device)
     try:
         td = env.reset(levels=entry.levels(episodes, seed=seed)) if _has_levels(entry) else env.reset()
@@ -180,7 +182,8 @@ def _first_episodes(env: TransformedEnv, actor, td: TensorDictBase, max_steps: i
 
 
 def _run_official(actor, entry: Any, episodes: int, workers: int, *, seed: int, deterministic: bool,
-                  env_transforms: Callable[[], list] | None, device: str | torch.device) -> dict[str, torch.Tensor]:
+                  env_transforms: Callable[[], list] | None, device: str | torch.device,
+                  fused: bool) -> dict[str, torch.Tensor]:
     """The ``"official"`` protocol of :func:`run_episodes`.
 
     Per step: the actor acts in all ``workers`` slots, the env steps, the slots whose
@@ -188,6 +191,8 @@ def _run_official(actor, entry: Any, episodes: int, workers: int, *, seed: int, 
     and only those slots are reset (a ``_reset`` mask), with fresh levels for level envs:
     ``entry.levels(k, seed=s)`` with ``s`` drawn from ``torch.Generator().manual_seed(seed)``
     (the first ``workers`` levels are ``entry.levels(workers, seed=seed)``, as ``"slots"``).
+    The maze student steps through :meth:`~traced_rl.envs.maze.rollout.MazeRollout.play`
+    (``fused``), everything else through TorchRL's step and reset.
     """
     has_levels = _has_levels(entry)
     level_seeds = torch.Generator().manual_seed(int(seed))
@@ -208,11 +213,13 @@ def _run_official(actor, entry: Any, episodes: int, workers: int, *, seed: int, 
         mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
         with torch.random.fork_rng(devices=[]), torch.no_grad(), set_exploration_type(mode):
             torch.manual_seed(seed)  # the policy's samples: the same for this entry whatever ran before
-            for _ in range(step_limit):
-                nxt = env.step(actor(td)).get("next")
-                done_key = nxt.get("done")  # [W, 1]
-                done = done_key.reshape(workers).cpu()
-                ret += nxt.get("reward").reshape(workers).cpu().double()
+            levels = fresh_levels if has_levels else None
+            if fused and MazeRollout.mismatch(env, actor) is None:
+                steps = MazeRollout(env, actor).play(td, levels)
+            else:
+                steps = _torchrl_steps(env, actor, td, levels)
+            for reward, done in islice(steps, step_limit):
+                ret += reward.double()
                 length += 1
                 for s in done.nonzero().squeeze(-1).tolist():
                     if len(returns) < episodes:
@@ -223,10 +230,6 @@ def _run_official(actor, entry: Any, episodes: int, workers: int, *, seed: int, 
                     break
                 ret[done] = 0.0
                 length[done] = 0
-                td = nxt
-                if bool(done.any()):
-                    td.set("_reset", done_key.clone())
-                    td = env.reset(td, levels=fresh_levels(int(done.sum()))) if has_levels else env.reset(td)
             else:
                 raise RuntimeError(f"{getattr(entry, 'name', entry)}: {workers} slots finished only {len(returns)} of "
                                    f"{episodes} episodes in {step_limit} steps; does its env end episodes at "
@@ -236,6 +239,22 @@ def _run_official(actor, entry: Any, episodes: int, workers: int, *, seed: int, 
     ret_t = torch.tensor(returns, dtype=torch.float32)
     return {"return": ret_t, "length": torch.tensor(lengths, dtype=torch.float32),
             "solved": ret_t > getattr(entry, "solved_threshold", 0.0), "slot": torch.tensor(slots, dtype=torch.int64)}
+
+
+def _torchrl_steps(env: TransformedEnv, actor, td: TensorDictBase,
+                   levels: Callable[[int], Any] | None) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+    """TorchRL's loop of the ``"official"`` protocol: ``(reward float[W], done bool[W])`` per
+    step; before the next step the ended slots are reset (``levels(k)`` fresh levels, if given)."""
+    n = td.numel()
+    while True:
+        nxt = env.step(actor(td)).get("next")
+        done_key = nxt.get("done")  # [W, 1]
+        done = done_key.reshape(n).cpu()
+        yield nxt.get("reward").reshape(n).cpu(), done
+        td = nxt
+        if bool(done.any()):
+            td.set("_reset", done_key.clone())
+            td = env.reset(td, levels=levels(int(done.sum()))) if levels is not None else env.reset(td)
 
 
 def evaluate_entry(actor, entry: Any, episodes: int, *, seed: int = 0, deterministic: bool = False,

@@ -24,6 +24,9 @@ policy's ``lstm``.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
+from typing import Any
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import InitTracker, TensorDictPrimer, TransformedEnv
@@ -121,6 +124,42 @@ class MazeRollout:
             image, direction, is_init = base._observe(), base._s.dir.clone(), false
         ended = ~active
         return {"return": torch.where(ended, ret, 0.0).float(), "length": length.float(), "ended": ended}
+
+    def play(self, tensordict: TensorDictBase,
+             levels: Callable[[int], Any] | None = None) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+        """Step every slot from the reset ``tensordict`` ``[N]``, episode after episode, and
+        yield each step's ``reward float[N]`` and ``done bool[N]`` (on the CPU); stop
+        iterating when you have enough.
+
+        Before the next step, the slots whose episode ended restart, as
+        ``env.reset(td with "_reset" = done, levels=levels(k))`` would restart them
+        (``k`` ended slots, in slot order; without ``levels``, each replays its own level):
+        the env's own reset loads the levels and starts the episodes, the recurrent state
+        of those slots restarts from zero and ``is_init`` marks them. This is the held-out
+        evaluation's ``"official"`` loop (:func:`traced_rl.eval.heldout.run_episodes`) with
+        the same numbers and random draws (tested equal), without the per-step TensorDicts.
+        """
+        base, n = self.base, self.base.num_envs
+        image, direction, _, is_init, h, c = self._start(tensordict)
+        hidden = h.shape[-1]
+        conv = self.actor.encoder.dense_conv() if hasattr(self.actor.encoder, "dense_conv") else None
+        false = torch.zeros(n, 1, dtype=torch.bool, device=base.device)
+        while True:
+            _, h, c, _, action, _ = self.actor.act(image, direction, is_init, h, c, conv)
+            reward, terminated, truncated = base._advance(action)
+            done = terminated | truncated  # [N, 1]
+            yield reward.reshape(n).cpu(), done.reshape(n).cpu()
+            h, c = h.view(n, 1, hidden), c.view(n, 1, hidden)
+            if bool(done.any()):
+                mask = TensorDict._new_unsafe({"_reset": done}, batch_size=base.batch_size, device=base.device)
+                k = int(done.sum())
+                out = base._reset(mask) if levels is None else base._reset(mask, levels=levels(k))
+                image, direction = out.get("image"), out.get("direction")
+                ended = done.unsqueeze(-1)  # [N, 1, 1]
+                h, c = h.masked_fill(ended, 0.0), c.masked_fill(ended, 0.0)  # the primer's reset
+                is_init = done
+            else:
+                image, direction, is_init = base._observe(), base._s.dir.clone(), false
 
     def __call__(self, steps: int, tensordict: TensorDictBase) -> TensorDictBase:
         """``tensordict``: the env's reset output ``[N]``; returns the ``[N, steps]`` batch."""
