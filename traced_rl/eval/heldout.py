@@ -94,6 +94,11 @@ def _eval_env(entry: Any, num_envs: int, seed: int, env_transforms: Callable[[],
                           Compose(InitTracker(), *(env_transforms() if env_transforms else [])))
 
 
+def _maze_rollout(env: TransformedEnv, actor, fused: bool) -> MazeRollout | None:
+    """The fused loops for the maze student (the same numbers, faster), else ``None``: TorchRL's."""
+    return MazeRollout(env, actor) if fused and MazeRollout.mismatch(env, actor) is None else None
+
+
 def _close(env: TransformedEnv) -> None:
     threads = torch.get_num_threads()
     env.close()
@@ -138,8 +143,9 @@ def run_episodes(actor, entry: Any, episodes: int, *, seed: int = 0, determinist
         mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
         with torch.random.fork_rng(devices=[]), torch.no_grad(), set_exploration_type(mode):
             torch.manual_seed(seed)  # the policy's samples: the same for this entry whatever ran before
-            if fused and MazeRollout.mismatch(env, actor) is None:  # the maze student: the same numbers, faster
-                stats = MazeRollout(env, actor).first_episodes(int(entry.max_steps), td)
+            rollout = _maze_rollout(env, actor, fused)
+            if rollout is not None:
+                stats = rollout.first_episodes(int(entry.max_steps), td)
             else:
                 stats = _first_episodes(env, actor, td, int(entry.max_steps))
     finally:
@@ -214,10 +220,8 @@ def _run_official(actor, entry: Any, episodes: int, workers: int, *, seed: int, 
         with torch.random.fork_rng(devices=[]), torch.no_grad(), set_exploration_type(mode):
             torch.manual_seed(seed)  # the policy's samples: the same for this entry whatever ran before
             levels = fresh_levels if has_levels else None
-            if fused and MazeRollout.mismatch(env, actor) is None:
-                steps = MazeRollout(env, actor).play(td, levels)
-            else:
-                steps = _torchrl_steps(env, actor, td, levels)
+            rollout = _maze_rollout(env, actor, fused)
+            steps = rollout.play(td, levels) if rollout is not None else _torchrl_steps(env, actor, td, levels)
             for reward, done in islice(steps, step_limit):
                 ret += reward.double()
                 length += 1

@@ -25,6 +25,7 @@ policy's ``lstm``.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
+from itertools import islice
 from typing import Any
 
 import torch
@@ -104,29 +105,21 @@ class MazeRollout:
         """
         if max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {max_steps}")
-        base, n = self.base, self.base.num_envs
-        image, direction, _, is_init, h, c = self._start(tensordict)
-        hidden = h.shape[-1]
-        conv = self.actor.encoder.dense_conv() if hasattr(self.actor.encoder, "dense_conv") else None
+        n = self.base.num_envs
         ret = torch.zeros(n, dtype=torch.float64)  # [N] return of each slot's first episode so far
         length = torch.zeros(n, dtype=torch.int64)  # [N] its steps so far
         active = torch.ones(n, dtype=torch.bool)  # [N] slots whose first episode is going on
-        false = torch.zeros(n, 1, dtype=torch.bool, device=base.device)
-        for _ in range(max_steps):
-            _, h, c, _, action, _ = self.actor.act(image, direction, is_init, h, c, conv)
-            reward, terminated, truncated = base._advance(action)
-            ret += torch.where(active, reward.reshape(n).cpu().double(), 0.0)
+        for reward, done in islice(self.play(tensordict, restart=False), max_steps):
+            ret += torch.where(active, reward.double(), 0.0)
             length += active.long()
-            active &= ~(terminated | truncated).reshape(n).cpu()
+            active &= ~done
             if not bool(active.any()):
                 break
-            h, c = h.view(n, 1, hidden), c.view(n, 1, hidden)
-            image, direction, is_init = base._observe(), base._s.dir.clone(), false
         ended = ~active
         return {"return": torch.where(ended, ret, 0.0).float(), "length": length.float(), "ended": ended}
 
-    def play(self, tensordict: TensorDictBase,
-             levels: Callable[[int], Any] | None = None) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+    def play(self, tensordict: TensorDictBase, levels: Callable[[int], Any] | None = None, *,
+             restart: bool = True) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
         """Step every slot from the reset ``tensordict`` ``[N]``, episode after episode, and
         yield each step's ``reward float[N]`` and ``done bool[N]`` (on the CPU); stop
         iterating when you have enough.
@@ -138,6 +131,7 @@ class MazeRollout:
         of those slots restarts from zero and ``is_init`` marks them. This is the held-out
         evaluation's ``"official"`` loop (:func:`traced_rl.eval.heldout.run_episodes`) with
         the same numbers and random draws (tested equal), without the per-step TensorDicts.
+        ``restart=False``: nothing restarts, ended slots keep moving (:meth:`first_episodes`).
         """
         base, n = self.base, self.base.num_envs
         image, direction, _, is_init, h, c = self._start(tensordict)
@@ -150,7 +144,7 @@ class MazeRollout:
             done = terminated | truncated  # [N, 1]
             yield reward.reshape(n).cpu(), done.reshape(n).cpu()
             h, c = h.view(n, 1, hidden), c.view(n, 1, hidden)
-            if bool(done.any()):
+            if restart and bool(done.any()):
                 mask = TensorDict._new_unsafe({"_reset": done}, batch_size=base.batch_size, device=base.device)
                 k = int(done.sum())
                 out = base._reset(mask) if levels is None else base._reset(mask, levels=levels(k))
