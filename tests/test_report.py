@@ -19,7 +19,7 @@ from traced_rl.eval.cli import main as eval_main
 from traced_rl.eval.report import main as report_main
 from traced_rl.eval.report import make_report
 from traced_rl.eval.runs import load_run, load_student, read_scalar, top_buffer_levels
-from traced_rl.eval.tables import emphasise, load_results, per_env_table
+from traced_rl.eval.tables import bin_width, binned_means, emphasise, load_results, per_env_table
 
 from .recipes import load_recipe, run_recipe, run_recipe_here
 
@@ -345,6 +345,42 @@ def test_report_draws_no_empty_figure_and_says_why(tmp_path):
     assert "- `heldout_vs_updates.png` is not drawn: none of the run dirs was found" in gone
     assert not list((tmp_path / "gone").glob("*.png"))[1:]  # only the aggregates figure
     assert [p.name for p in (tmp_path / "gone").glob("*.png")] == ["aggregates_10.png"]
+
+
+def test_bin_width_and_binned_means_by_hand():
+    assert [bin_width(n) for n in (1, 10, 11, 25, 100, 101, 10000, 10001)] == [1, 1, 2, 5, 10, 20, 1000, 2000]
+    assert bin_width(7, bins=2) == 5
+    # bins (0, 2], (2, 4], (4, 6]: update 2 closes the first, nothing logged in (4, 6] but 7
+    assert binned_means([(1, 1.0), (2, 3.0), (3, 10.0), (7, 4.0)], 2) == {2: 2.0, 4: 10.0, 8: 4.0}
+    with pytest.raises(ValueError, match="bin width"):
+        binned_means([(1, 1.0)], 0)
+    with pytest.raises(ValueError, match="last >= 1"):
+        bin_width(0)
+
+
+def test_report_buffer_tables_give_each_seed_its_bins(tmp_path):
+    """The level-buffer tables: one row per run, the mean over each bin of updates, a blank
+    where a run had not got that far; the solvable-weight panel joins complexity.png."""
+    curve = lambda *values: "".join(f"{i + 1},{v}\n" for i, v in enumerate(values))  # noqa: E731
+    a0 = fake_run(tmp_path / "a0", {"level_buffer/weighted_num_blocks": curve(*range(1, 21)),       # 20 updates
+                                    "level_buffer/weighted_solvable": curve(*[1.0] * 20)})
+    a1 = fake_run(tmp_path / "a1", {"level_buffer/weighted_num_blocks": curve(*[5.0] * 12),         # 12 updates
+                                    "level_buffer/weighted_solvable": curve(*[0.5] * 6, *[0.25] * 6)})
+    rows = synthetic_rows({("accel", 0, "SimpleCrossing"): [1, 0], ("accel", 1, "SimpleCrossing"): [1, 1]})
+    for r in rows:
+        r["run"] = str(a0 if r["seed"] == 0 else a1)
+    text = make_report([write(rows, tmp_path / "r.csv")], tmp_path / "report", reps=20, wandb="off").read_text()
+    section = text.split("## Level buffer over training")[1].split("\n## ")[0]
+    assert "each 2-update bin" in section  # 20 updates in at most 10 bins
+    walls = section.split("`level_buffer/weighted_num_blocks`")[1].split("`level_buffer/")[0]
+    lines = [x for x in walls.splitlines() if x.startswith("| ")]  # the rule line starts "|---"
+    assert lines[0] == "| run | 1-2 | 3-4 | 5-6 | 7-8 | 9-10 | 11-12 | 13-14 | 15-16 | 17-18 | 19-20 |"
+    assert lines[1] == "| ACCEL seed 0 | 1.5 | 3.5 | 5.5 | 7.5 | 9.5 | 11.5 | 13.5 | 15.5 | 17.5 | 19.5 |"
+    assert lines[2] == "| ACCEL seed 1 | 5.0 | 5.0 | 5.0 | 5.0 | 5.0 | 5.0 |  |  |  |  |"
+    solvable = section.split("`level_buffer/weighted_solvable`")[1]
+    assert "| ACCEL seed 1 | 0.50 | 0.50 | 0.50 | 0.25 | 0.25 | 0.25 |  |  |  |  |" in solvable
+    assert "weighted_shortest_path_length" not in section  # logged by neither run: no table
+    assert (tmp_path / "report" / "complexity.png").exists()
 
 
 def test_report_wandb_is_opt_in_quiet_and_replaced_on_a_rerun(tmp_path):

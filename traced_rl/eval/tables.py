@@ -20,7 +20,7 @@ from traced_rl.eval.columns import COLUMNS
 from traced_rl.eval.figures import algo_order, algo_style
 
 __all__ = ["METRIC_NAMES", "load_results", "per_env_table", "emphasise", "md_table", "per_env_markdown",
-           "aggregate_markdown"]
+           "aggregate_markdown", "bin_width", "binned_means"]
 
 _TYPES = {"seed": int, "checkpoint": int, "episode": int, "return": float, "solved": float, "length": float,
           "normalized_return": float}
@@ -134,3 +134,27 @@ def aggregate_markdown(table: dict[str, dict[str, tuple]]) -> str:
     body = [[algo_style(a)[0], *(_mark(f"{table[a][m][0]:.3f} [{table[a][m][1]:.3f}, {table[a][m][2]:.3f}]",
                                                ranks[m].get(a)) for m in METRICS)] for a in algos]
     return md_table(["algorithm", *(METRIC_NAMES[m] + (" ↓" if m == "optimality_gap" else "") for m in METRICS)], body)
+
+
+def bin_width(last: int, bins: int = 10) -> int:
+    """The smallest width of the form 1, 2 or 5 x 10^k that covers updates ``1..last`` in at most
+    ``bins`` bins (10 000 updates, 10 bins: 1000)."""
+    if last < 1 or bins < 1:
+        raise ValueError(f"bin_width needs last >= 1 and bins >= 1, got {last}, {bins}")
+    scale = 1
+    while True:
+        for m in (1, 2, 5):
+            if m * scale * bins >= last:
+                return m * scale
+        scale *= 10
+
+
+def binned_means(curve: Sequence[tuple[int, float]], width: int) -> dict[int, float]:
+    """``{bin end: mean}`` of a logged ``[(update, value)]`` curve over the bins
+    ``(end - width, end]`` (updates 1..1000 fall in the bin ending at 1000); empty bins are absent."""
+    if width < 1:
+        raise ValueError(f"bin width must be >= 1, got {width}")
+    sums: dict[int, list[float]] = defaultdict(list)
+    for step, value in curve:
+        sums[-(-step // width) * width].append(value)
+    return {end: float(np.mean(v)) for end, v in sorted(sums.items())}
