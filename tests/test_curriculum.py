@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -12,7 +14,7 @@ from traced_rl.curriculum import (
     select_for_editing,
 )
 from traced_rl.curriculum.editing import reference_edit_statistic
-from traced_rl.envs.maze import EmptyRoomGenerator
+from traced_rl.envs.maze import EmptyRoomGenerator, MazeLevel
 
 
 def levels(n: int, seed: int = 0):
@@ -206,6 +208,24 @@ def test_stats_weight_level_metrics_by_replay_probability():
     assert stats["size"] == 2 and stats["difficulty_max"] == 3.0
     assert stats["weighted_num_blocks"] == pytest.approx(float((w * blocks).sum()))
     assert stats["weighted_solvable"] == pytest.approx(1.0)
+
+
+def test_census_splits_the_buffer_by_solvability():
+    open_room = MazeLevel.from_text("#####\n#A..#\n#...#\n#..G#\n#####")
+    walled_in = MazeLevel.from_text("#####\n#A..#\n#..##\n#.#G#\n#####")
+    lv = torch.stack([open_room, walled_in, open_room])
+    buf = LevelBuffer(capacity=4, seed=0, temperature=1.0, staleness_coef=0.0)
+    buf.insert_batch(lv, torch.tensor([1.0, 3.0, 2.0]))
+    c = buf.census("solvable")
+    # ranks: slot 1 (3.0) -> 1, slot 2 -> 2, slot 0 -> 3; weights 1/r over 1 + 1/2 + 1/3 = 11/6
+    assert c[False]["levels"] == 1 and c[False]["replay_weight"] == pytest.approx(6 / 11)
+    assert c[True]["levels"] == 2 and c[True]["replay_weight"] == pytest.approx((1 / 2 + 1 / 3) * 6 / 11)
+    assert c[True]["difficulty"] == pytest.approx(1.5) and c[False]["difficulty"] == pytest.approx(3.0)
+    empty = LevelBuffer(capacity=2, seed=0)
+    empty.insert_batch(torch.stack([open_room]), torch.tensor([1.0]))
+    assert empty.census()[False]["levels"] == 0 and math.isnan(empty.census()[False]["difficulty"])
+    with pytest.raises(KeyError, match="no level metric 'walls'; it keeps .*'solvable'"):
+        buf.census("walls")
 
 
 # ---------------------------------------------------------------------- Co-Learnability

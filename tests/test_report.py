@@ -18,7 +18,7 @@ from traced_rl.eval.cli import COLUMNS, check_runs, evaluate_runs
 from traced_rl.eval.cli import main as eval_main
 from traced_rl.eval.report import main as report_main
 from traced_rl.eval.report import make_report
-from traced_rl.eval.runs import load_run, load_student, read_scalar, top_buffer_levels
+from traced_rl.eval.runs import load_buffer, load_run, load_student, read_scalar, top_buffer_levels
 from traced_rl.eval.tables import bin_width, binned_means, emphasise, load_results, per_env_table
 
 from .recipes import load_recipe, run_recipe, run_recipe_here
@@ -200,6 +200,22 @@ def test_eval_snapshots_recipe_writes_only_the_missing_tables(runs, tmp_path, ca
     (tmp_path / "empty").mkdir()
     assert main([str(tmp_path / "empty"), "--out", str(out)]) == 2
     assert "holds no run dirs" in capsys.readouterr().err
+
+
+def test_buffer_census_recipe_counts_what_a_bfs_finds(runs, capsys):
+    """recipes/buffer_census.py: one row per run x snapshot (DR, without a buffer: none); its
+    counts match a fresh solvability check of the snapshot's levels."""
+    main = load_recipe("buffer_census").main
+    assert main([str(runs["accel"].parent)]) == 0
+    lines = [x.split(" | ") for x in capsys.readouterr().out.splitlines()[2:]]
+    assert [(x[0], x[1]) for x in lines] == [("| accel", "2"), ("| accel", "4")]
+    buffer = load_buffer(load_run(runs["accel"]), 4)
+    slots = torch.nonzero(buffer.sampler.valid).flatten()
+    unsolvable = int((~buffer.levels(slots).is_solvable()).sum())
+    assert lines[1][2:4] == [str(len(slots)), str(unsolvable)]
+    weights = buffer.level_weights()[slots]
+    assert float(lines[1][4]) == pytest.approx(float(weights[~buffer.levels(slots).is_solvable()].sum()), abs=0.006)
+    assert main([str(runs["dr"])]) == 2 and "no level buffer" in capsys.readouterr().err
 
 
 # ------------------------------------------------------------------ report

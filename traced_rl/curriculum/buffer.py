@@ -511,6 +511,26 @@ class LevelBuffer:
             out[f"weighted_{name}"] = float(p @ vals)
         return out
 
+    def census(self, flag: str = "solvable") -> dict[bool, dict[str, float]]:
+        """The buffer split by a boolean level metric (maze: ``solvable``): for each side
+        (``True`` / ``False``), ``levels`` (how many), ``replay_weight`` (their total replay
+        probability) and the mean ``difficulty``, ``co_learnability`` and ``staleness`` of its
+        levels (NaN for a side without levels). ``KeyError`` naming the kept metrics when
+        ``flag`` is not one of them."""
+        s = self.sampler
+        if flag not in s.extras:
+            raise KeyError(f"the level buffer keeps no level metric {flag!r}; it keeps {sorted(s.extras)}")
+        valid = s.valid.numpy()
+        on = s.extras[flag].numpy().astype(bool)
+        p = s.weights().numpy()
+        out = {}
+        for side in (True, False):
+            m = valid & (on == side)
+            means = {k: float(getattr(s, k).numpy()[m].mean()) if m.any() else float("nan")
+                     for k in ("difficulty", "co_learnability", "staleness")}
+            out[side] = {"levels": float(m.sum()), "replay_weight": float(p[m].sum()), **means}
+        return out
+
     # ------------------------------------------------------------------ checkpoints
     def _extra_state(self) -> dict[str, Any]:
         return {"config": self.config.to_dict(), "colearn": self.colearn.state_dict(),

@@ -24,8 +24,8 @@ import torch
 
 from traced_rl.train.checkpoint import SNAPSHOT_DIR
 
-__all__ = ["Domain", "DOMAINS", "RunDir", "Student", "expand_runs", "load_run", "load_student", "top_buffer_levels",
-           "read_scalar", "scalar_names"]
+__all__ = ["Domain", "DOMAINS", "RunDir", "Student", "expand_runs", "load_run", "load_student", "load_buffer",
+           "top_buffer_levels", "read_scalar", "scalar_names"]
 
 
 @dataclass(frozen=True)
@@ -184,11 +184,10 @@ def load_student(run: RunDir, updates: int | None = None, *, device: str | torch
         return Student(updates, agent.actor, None, agent)
 
 
-def top_buffer_levels(run: RunDir, updates: int | None = None, n: int = 16) -> tuple[Any, torch.Tensor] | None:
-    """The ``n`` highest-weighted levels of ``run``'s level buffer at ``updates`` (``None``:
-    latest) and their replay probabilities (``float[k]``, ``k <= n``, descending); ``None``
-    for an algorithm without a buffer (DR) or an empty buffer."""
-    updates, path = run.snapshot(updates)
+def load_buffer(run: RunDir, updates: int | None = None) -> Any:
+    """``run``'s level buffer (a :class:`~traced_rl.curriculum.buffer.LevelBuffer`) at the
+    snapshot of ``updates`` (``None``: latest); ``None`` for an algorithm without one (DR)."""
+    _, path = run.snapshot(updates)
     saved = _load(path)
     state = saved.get("buffer", saved.get("state", {}).get("buffer"))
     if state is None:
@@ -197,7 +196,15 @@ def top_buffer_levels(run: RunDir, updates: int | None = None, n: int = 16) -> t
 
     buffer = make_level_buffer(run.config, algorithm_spec(run.algo), seed=0)
     buffer.load_state_dict(state)
-    return buffer.top_levels(n)
+    return buffer
+
+
+def top_buffer_levels(run: RunDir, updates: int | None = None, n: int = 16) -> tuple[Any, torch.Tensor] | None:
+    """The ``n`` highest-weighted levels of ``run``'s level buffer at ``updates`` (``None``:
+    latest) and their replay probabilities (``float[k]``, ``k <= n``, descending); ``None``
+    for an algorithm without a buffer (DR) or an empty buffer."""
+    buffer = load_buffer(run, updates)
+    return None if buffer is None else buffer.top_levels(n)
 
 
 def read_scalar(run_dir: str | Path, name: str) -> list[tuple[int, float]]:
