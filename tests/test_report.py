@@ -216,6 +216,13 @@ def test_buffer_census_recipe_counts_what_a_bfs_finds(runs, capsys):
     weights = buffer.level_weights()[slots]
     assert float(lines[1][4]) == pytest.approx(float(weights[~buffer.levels(slots).is_solvable()].sum()), abs=0.006)
     assert main([str(runs["dr"])]) == 2 and "no level buffer" in capsys.readouterr().err
+    # --rescore: the resume state's top levels played again; ACCEL has no ATPL; nothing changes on disk
+    before = {p: p.read_bytes() for p in runs["accel"].rglob("*.pt")}
+    assert main([str(runs["accel"]), "--rescore"]) == 0
+    rows = [x.split(" | ") for x in capsys.readouterr().out.splitlines()[2:]]
+    assert [x[2] for x in rows] == ["solvable"]  # a tiny buffer (8 slots): too few unsolvable levels to fill 4 envs
+    assert rows[0][1] == "4" and float(rows[0][3]) > 0 and rows[0][7] == "0.0000"
+    assert {p: p.read_bytes() for p in runs["accel"].rglob("*.pt")} == before
 
 
 # ------------------------------------------------------------------ report
