@@ -63,7 +63,7 @@ def census_rows(tree: Path, checkpoints: Sequence[int] | None = None) -> list[li
     return rows
 
 
-RESCORE_HEADER = ["run", "updates", "levels", "their replay weight", "stored score", "new score",
+RESCORE_HEADER = ["run", "updates", "kind of level", "their replay weight", "stored score", "new score",
                   "PVL per step", "ATPL per step", "episode length", "goal reached"]
 
 
