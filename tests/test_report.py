@@ -262,11 +262,12 @@ def test_report_end_to_end(results, tmp_path):
     assert logged >= {"aggregates", "heldout", "complexity", "gallery"}
 
 
-def synthetic_rows(solved: dict[tuple[str, int, str], list[int]], suite: str = "minigrid") -> list[dict]:
+def synthetic_rows(solved: dict[tuple[str, int, str], list[int]], suite: str = "minigrid",
+                   checkpoint: int = 10) -> list[dict]:
     rows = []
     for (algo, seed, env), values in solved.items():
         for i, v in enumerate(values):
-            rows.append({"algo": algo, "seed": seed, "checkpoint": 10, "env": env, "episode": i, "return": 0.5 * v,
+            rows.append({"algo": algo, "seed": seed, "checkpoint": checkpoint, "env": env, "episode": i, "return": 0.5 * v,
                          "solved": v, "length": 10, "normalized_return": 0.5 * v, "suite": suite, "run": "missing"})
     return rows
 
@@ -311,6 +312,26 @@ def test_report_of_a_table_whose_runs_are_gone(tmp_path):
     assert line == "| SimpleCrossing | **1.00 ± 0.00** | <u>0.75 ± 0.25</u> | 0.25 ± 0.25 |"  # TRACED, ACCEL, DR
     assert "run dirs not found" in text and "aggregates_10.png" in text
     assert "**One seed**" not in text  # two seeds each: the intervals are real
+
+
+def test_report_paper_columns_are_opt_in_and_say_when_there_are_none(tmp_path):
+    solved = {(a, s, e): [1, 0] if a == "accel" else [1, 1] for a in ("accel", "traced") for s in (0, 1)
+              for e in ("SimpleCrossing", "FourRooms")}
+    path = write(synthetic_rows(solved, checkpoint=10000), tmp_path / "r.csv")
+    plain = make_report([path], tmp_path / "plain", reps=50, wandb="off").read_text()
+    assert "Beside the paper" not in plain
+    text = make_report([path], tmp_path / "paper", reps=50, wandb="off", paper=True).read_text()
+    section = text.split("### Beside the paper at 10000 PPO updates (solved rate)")[1].split("##")[0]
+    # ours 1.00 and 0.50 on SimpleCrossing; the paper's 10k: TRACED 0.85 ± 0.03, ACCEL 0.81 ± 0.03
+    row = next(x for x in section.splitlines() if x.startswith("| SimpleCrossing"))
+    assert row == "| SimpleCrossing | 1.00 ± 0.00 | 0.85 ± 0.03 | +0.15 | 0.50 ± 0.00 | 0.81 ± 0.03 | -0.31 |"
+    assert "| SixteenRooms |" not in section  # only the envs we evaluated, and so no mean compared:
+    assert "| **mean** | **1.00 ± 0.00** | – | – | **0.50 ± 0.00** | – | – |" in section
+    assert "Its mean is over its 12 envs and ours over the 2 evaluated here, so the means are not compared." in section
+    early = write(synthetic_rows(solved, checkpoint=10), tmp_path / "early.csv")
+    text = make_report([early], tmp_path / "early", reps=50, wandb="off", paper=True).read_text()
+    assert "Beside the paper" not in text
+    assert "--paper: the paper has no `minigrid` numbers for traced, accel at 10 PPO updates" in text
 
 
 def test_report_says_when_one_seed_makes_the_intervals_points(tmp_path):

@@ -9,6 +9,8 @@ writes ``report/README.md`` with:
 * per suite entry, the zero-shot solved rate (mean ± s.e. over seeds) of every algorithm
   at every evaluated checkpoint, best in bold and second underlined (BipedalWalker: also
   the mean return);
+* with ``--paper``, the paper's published numbers (:mod:`traced_rl.eval.paper`) beside
+  ours at the checkpoints it reports (5k, 10k, 20k PPO updates), with ours − paper;
 * the rliable aggregates (median, IQM, mean, optimality gap with 95% stratified-bootstrap
   CIs) of the solved rates (BipedalWalker: of the returns / 300), as a table and as
   ``aggregates.png``, and the probability of improvement between algorithms;
@@ -59,6 +61,7 @@ from traced_rl.eval.tables import (
     binned_means,
     load_results,
     md_table,
+    paper_markdown,
     per_env_markdown,
     per_env_table,
 )
@@ -114,8 +117,11 @@ class _Report:
 def make_report(results: Sequence[str | Path], out: str | Path, *, reps: int = 2000, seed: int = 0,
                 wandb: str = "off", project: str = "traced-rl", gallery_checkpoints: Sequence[int] | None = None,
                 gif_envs: Sequence[str] | None = None, gif_steps: int | None = None, gif_tries: int = 3,
-                gallery_size: int = 16, note: str | None = None, command: str | None = None) -> Path:
-    """Write the report (README.md and figures) to ``out``; returns the README's path."""
+                gallery_size: int = 16, note: str | None = None, command: str | None = None,
+                paper: bool = False) -> Path:
+    """Write the report (README.md and figures) to ``out``; returns the README's path.
+    ``paper``: put the paper's numbers (:mod:`traced_rl.eval.paper`) beside ours at every
+    checkpoint it has them for."""
     rows = load_results(results)
     if wandb not in ("off", "offline", "online"):
         raise ValueError(f"--wandb must be off, offline or online, got {wandb!r}")
@@ -143,7 +149,7 @@ def make_report(results: Sequence[str | Path], out: str | Path, *, reps: int = 2
             f"Made {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC" + (f" by `{command}`." if command else "."), "")
     if note:
         rep.add(note, "")
-    _tables(rep, rows, domain)
+    _tables(rep, rows, domain, paper=paper)
     _aggregates(rep, rows, domain, reps=reps, seed=seed)
     _training_curves(rep, runs, domain)
     _galleries(rep, runs, domain, rows, gallery_checkpoints, gallery_size)
@@ -161,18 +167,41 @@ def make_report(results: Sequence[str | Path], out: str | Path, *, reps: int = 2
     return readme
 
 
-def _tables(rep: _Report, rows: Sequence[dict], domain: Domain) -> None:
+def _tables(rep: _Report, rows: Sequence[dict], domain: Domain, *, paper: bool) -> None:
+    suite = rows[0]["suite"]
     solved = per_env_table(rows, "solved")
     rep.tables["solved_rate"] = solved
+    matched = []
     for ckpt, table in solved.items():
         rep.add(f"## Solved rate per env at {ckpt} PPO updates", "",
                 "Fraction of episodes solved (mean ± s.e. over seeds); best in bold, second underlined.", "",
                 per_env_markdown(table, 2), "")
+        if paper:
+            matched += _beside_paper(rep, table, suite, "solved", ckpt, 2)
     if domain.name == "bipedal":
         returns = per_env_table(rows, "return")
         rep.tables["mean_return"] = returns
         for ckpt, table in returns.items():
             rep.add(f"## Mean return per terrain at {ckpt} PPO updates", "", per_env_markdown(table, 1), "")
+            if paper:
+                matched += _beside_paper(rep, table, suite, "return", ckpt, 1)
+    if paper and not matched:
+        algos = algo_order({a for t in solved.values() for a in t["mean"]})
+        rep.notes.append(f"--paper: the paper has no `{suite}` numbers for {', '.join(algos)} "
+                         f"at {', '.join(map(str, solved))} PPO updates")
+
+
+def _beside_paper(rep: _Report, table: dict, suite: str, value: str, ckpt: int, digits: int) -> list[int]:
+    """The paper's numbers beside ours at one checkpoint; ``[ckpt]`` when it has some."""
+    markdown, sources = paper_markdown(table, suite, value, ckpt, digits)
+    if markdown is None:
+        return []
+    what = "solved rate" if value == "solved" else "mean return"
+    rep.add(f"### Beside the paper at {ckpt} PPO updates ({what})", "",
+            "Ours: mean ± s.e. over seeds, as above. The paper's runs used its protocol (the recipes' defaults); "
+            "a comparison with runs of other settings says little.", "", markdown, "",
+            *(f"- {s}" for s in sources), "")
+    return [ckpt]
 
 
 def _aggregates(rep: _Report, rows: Sequence[dict], domain: Domain, *, reps: int, seed: int) -> None:
@@ -415,6 +444,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--gif-tries", type=int, default=3,
                         help="seeded episodes per GIF; the first that solves the level is shown (default 3)")
     parser.add_argument("--note", default=None, help="a paragraph put under the report's title")
+    parser.add_argument("--paper", action="store_true",
+                        help="put the paper's published numbers beside ours at the checkpoints it reports (5k, 10k, 20k)")
     args = parser.parse_args(argv)
     words = list(sys.argv[1:] if argv is None else argv)
     if "--note" in words:  # the note is printed under the title already
@@ -425,7 +456,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         readme = make_report(args.results, args.out, reps=args.reps, seed=args.seed, wandb=args.wandb,
                              project=args.project, gallery_checkpoints=args.gallery_checkpoints, gif_envs=args.gif_envs,
                              gif_steps=args.gif_steps, gif_tries=args.gif_tries, gallery_size=args.gallery_size,
-                             note=args.note, command=command)
+                             note=args.note, command=command, paper=args.paper)
     except (FileNotFoundError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -18,9 +18,10 @@ import numpy as np
 from traced_rl.eval.aggregate import METRICS
 from traced_rl.eval.columns import COLUMNS
 from traced_rl.eval.figures import algo_order, algo_style
+from traced_rl.eval.paper import paper_cells
 
 __all__ = ["METRIC_NAMES", "load_results", "per_env_table", "emphasise", "md_table", "per_env_markdown",
-           "aggregate_markdown", "bin_width", "binned_means"]
+           "aggregate_markdown", "paper_markdown", "bin_width", "binned_means"]
 
 _TYPES = {"seed": int, "checkpoint": int, "episode": int, "return": float, "solved": float, "length": float,
           "normalized_return": float}
@@ -125,6 +126,52 @@ def per_env_markdown(table: dict[str, dict[str, tuple]], digits: int) -> str:
     seeds = {a: max(c[a][2] for c in table.values() if a in c) for a in algos}
     header = ["env", *(f"{algo_style(a)[0]} ({seeds[a]} seed{'s' * (seeds[a] > 1)})" for a in algos)]
     return md_table(header, body)
+
+
+def paper_markdown(table: dict[str, dict[str, tuple]], suite: str, value: str, updates: int,
+                   digits: int) -> tuple[str | None, list[str]]:
+    """Our per-env numbers (one checkpoint of :func:`per_env_table`) beside the paper's:
+    per algorithm the paper has at ``updates``, the columns ours, paper and ours − paper,
+    from the first of the paper's tables that has it (its main tables come first). The
+    mean row is compared only when we evaluated all of the paper's envs. Returns the
+    Markdown (``None`` when the paper has no number for any of our algorithms here) and
+    lines naming the tables used, then per algorithm the other tables' means."""
+    algos = algo_order({a for env in table.values() for a in env})
+    used = {a: found for a in algos if (found := paper_cells(suite, value, updates, a))}
+    if not used:
+        return None, []
+
+    def cell(mean: float, se: float) -> str:
+        return f"{mean:.{digits}f}" + ("" if np.isnan(se) else f" ± {se:.{digits}f}")
+
+    header, body = ["env"], []
+    for a in used:
+        label, seeds = algo_style(a)[0], max(c[a][2] for c in table.values() if a in c)
+        header += [f"{label} ours ({seeds} seed{'s' * (seeds > 1)})", f"{label} paper", "ours − paper"]
+    ours_envs = {e for e in table if e != "mean"}
+    for env, cells in table.items():
+        row = ["**mean**" if env == "mean" else env]
+        for a, found in used.items():
+            paper = found[0][0]
+            ours = cells.get(a)
+            theirs = None if env == "mean" and ours_envs != set(paper.envs) else found[0][1].get(env)
+            row += ["–" if ours is None else cell(*ours[:2]), "–" if theirs is None else cell(*theirs),
+                    "–" if ours is None or theirs is None else f"{ours[0] - theirs[0]:+.{digits}f}"]
+        if env == "mean":
+            row = [f"**{c}**" if c != "–" and i else c for i, c in enumerate(row)]
+        body.append(row)
+    sources, tables = [], {found[0][0].key: found[0][0] for found in used.values()}
+    for key, paper in tables.items():
+        names = " and ".join(algo_style(a)[0] for a, found in used.items() if found[0][0].key == key)
+        sources.append(f"{names}: the paper's {paper.describe()}.")
+        if ours_envs != set(paper.envs):
+            sources.append(f"Its mean is over its {len(paper.envs)} envs and ours over the {len(ours_envs)} "
+                           "evaluated here, so the means are not compared.")
+    for a, found in used.items():
+        for other, cells in found[1:]:
+            if "mean" in cells:
+                sources.append(f"{algo_style(a)[0]} in the paper's {other.describe()}: mean {cell(*cells['mean'])}.")
+    return md_table(header, body), sources
 
 
 def aggregate_markdown(table: dict[str, dict[str, tuple]]) -> str:
