@@ -77,6 +77,9 @@ def test_paper_markdown_at_5k_uses_the_32_worker_table_and_none_where_the_paper_
     assert sources == ["ACCEL: the paper's Table tab:ablation_study_num_workers, MiniGrid with 32 workers "
                        "(32 workers, seeds not stated)."]
     assert paper_markdown(_ours(envs, cells), "minigrid", "solved", 7500, 2) == (None, [])
+    cells["FourRooms"]["accel"] = (0.3333, 0.0, 3)  # paper 0.33: rounds to no difference, printed unsigned
+    assert "| FourRooms | 0.33 ± 0.00 | 0.33 ± 0.08 | 0.00 |" in paper_markdown(_ours(envs, cells), "minigrid",
+                                                                              "solved", 5000, 2)[0]
 
 
 def test_paper_markdown_leaves_a_missing_se_blank():

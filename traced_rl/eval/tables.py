@@ -156,7 +156,7 @@ def paper_markdown(table: dict[str, dict[str, tuple]], suite: str, value: str, u
             ours = cells.get(a)
             theirs = None if env == "mean" and ours_envs != set(paper.envs) else found[0][1].get(env)
             row += ["–" if ours is None else cell(*ours[:2]), "–" if theirs is None else cell(*theirs),
-                    "–" if ours is None or theirs is None else f"{ours[0] - theirs[0]:+.{digits}f}"]
+                    "–" if ours is None or theirs is None else _difference(ours[0] - theirs[0], digits)]
         if env == "mean":
             row = [f"**{c}**" if c != "–" and i else c for i, c in enumerate(row)]
         body.append(row)
@@ -172,6 +172,12 @@ def paper_markdown(table: dict[str, dict[str, tuple]], suite: str, value: str, u
             if "mean" in cells:
                 sources.append(f"{algo_style(a)[0]} in the paper's {other.describe()}: mean {cell(*cells['mean'])}.")
     return md_table(header, body), sources
+
+
+def _difference(d: float, digits: int) -> str:
+    """``+0.12`` / ``-0.12``, and ``0.00`` for what rounds to zero (no ``-0.00``)."""
+    text = f"{d:+.{digits}f}"
+    return f"{0:.{digits}f}" if float(text) == 0 else text
 
 
 def aggregate_markdown(table: dict[str, dict[str, tuple]]) -> str:
