@@ -109,6 +109,11 @@ def md_table(header: Sequence[str], body: Sequence[Sequence[str]], align: str = 
     return "\n".join(lines)
 
 
+def _mean_se(mean: float, se: float, digits: int) -> str:
+    """``0.50 ± 0.10``; the mean alone where there is no s.e. (one seed, or the paper printed none)."""
+    return f"{mean:.{digits}f}" + ("" if np.isnan(se) else f" ± {se:.{digits}f}")
+
+
 def per_env_markdown(table: dict[str, dict[str, tuple]], digits: int) -> str:
     algos = algo_order({a for env in table.values() for a in env})
     body = []
@@ -119,9 +124,7 @@ def per_env_markdown(table: dict[str, dict[str, tuple]], digits: int) -> str:
             if a not in cells:
                 row.append("–")
                 continue
-            mean, se, _ = cells[a]
-            text = f"{mean:.{digits}f}" + ("" if np.isnan(se) else f" ± {se:.{digits}f}")
-            row.append(_mark(text, ranks.get(a)))
+            row.append(_mark(_mean_se(*cells[a][:2], digits), ranks.get(a)))
         body.append(row)
     seeds = {a: max(c[a][2] for c in table.values() if a in c) for a in algos}
     header = ["env", *(f"{algo_style(a)[0]} ({seeds[a]} seed{'s' * (seeds[a] > 1)})" for a in algos)]
@@ -141,9 +144,6 @@ def paper_markdown(table: dict[str, dict[str, tuple]], suite: str, value: str, u
     if not used:
         return None, []
 
-    def cell(mean: float, se: float) -> str:
-        return f"{mean:.{digits}f}" + ("" if np.isnan(se) else f" ± {se:.{digits}f}")
-
     header, body = ["env"], []
     for a in used:
         label, seeds = algo_style(a)[0], max(c[a][2] for c in table.values() if a in c)
@@ -155,7 +155,8 @@ def paper_markdown(table: dict[str, dict[str, tuple]], suite: str, value: str, u
             paper = found[0][0]
             ours = cells.get(a)
             theirs = None if env == "mean" and ours_envs != set(paper.envs) else found[0][1].get(env)
-            row += ["–" if ours is None else cell(*ours[:2]), "–" if theirs is None else cell(*theirs),
+            row += ["–" if ours is None else _mean_se(*ours[:2], digits),
+                    "–" if theirs is None else _mean_se(*theirs, digits),
                     "–" if ours is None or theirs is None else _difference(ours[0] - theirs[0], digits)]
         if env == "mean":
             row = [f"**{c}**" if c != "–" and i else c for i, c in enumerate(row)]
@@ -170,7 +171,7 @@ def paper_markdown(table: dict[str, dict[str, tuple]], suite: str, value: str, u
     for a, found in used.items():
         for other, cells in found[1:]:
             if "mean" in cells:
-                sources.append(f"{algo_style(a)[0]} in the paper's {other.describe()}: mean {cell(*cells['mean'])}.")
+                sources.append(f"{algo_style(a)[0]} in the paper's {other.describe()}: mean {_mean_se(*cells['mean'], digits)}.")
     return md_table(header, body), sources
 
 
