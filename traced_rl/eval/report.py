@@ -39,6 +39,7 @@ from collections import defaultdict
 from collections.abc import Sequence
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -68,23 +69,28 @@ from traced_rl.eval.tables import (
 
 __all__ = ["make_report", "main"]
 
-_COMPLEXITY = {
-    "maze": {"level_buffer/weighted_num_blocks": ("walls", "walls per level"),
-             "level_buffer/weighted_shortest_path_length": ("shortest path to the goal", "steps"),
-             "level_buffer/weighted_solvable": ("replay weight on solvable levels", "fraction")},
-    "bipedal": {f"level_buffer/weighted_{m}": (m.replace("_", " "), "") for m in (
+class _LevelMetric(NamedTuple):
+    """A replay-weighted level metric of the buffer: a panel of ``complexity.png`` and, with
+    ``digits``, a table of "Level buffer over training" (its numbers, seed by seed)."""
+
+    key: str
+    title: str
+    unit: str
+    digits: int | None = None
+    note: str = ""
+
+
+_LEVEL_METRICS = {
+    "maze": [_LevelMetric("level_buffer/weighted_num_blocks", "walls", "walls per level", 1),
+             _LevelMetric("level_buffer/weighted_shortest_path_length", "shortest path to the goal", "steps", 1,
+                          "unsolvable levels count as the number of interior cells + 1, as the reference code "
+                          "logs it"),
+             _LevelMetric("level_buffer/weighted_solvable", "replay weight on solvable levels", "fraction", 2)],
+    "bipedal": [_LevelMetric(f"level_buffer/weighted_{m}", m.replace("_", " "), "") for m in (
         "ground_roughness", "pit_gap_low", "pit_gap_high", "stump_height_low", "stump_height_high",
-        "stair_height_low", "stair_height_high", "stair_steps")},
+        "stair_height_low", "stair_height_high", "stair_steps")],
 }
 _BANDS = ("band_easy", "band_moderate", "band_challenging")
-# The buffer-over-training tables: (metric, what it is, digits).
-_BUFFER_TABLES = {
-    "maze": [("level_buffer/weighted_num_blocks", "walls per level", 1),
-             ("level_buffer/weighted_solvable", "replay weight on solvable levels", 2),
-             ("level_buffer/weighted_shortest_path_length", "shortest path to the goal (unsolvable levels count "
-              "as the number of interior cells + 1, as the reference code logs it)", 1)],
-    "bipedal": [],
-}
 
 
 def _runs_of(rows: Sequence[dict], base: Path) -> dict[str, dict[int, Path | None]]:
@@ -284,7 +290,8 @@ def _training_curves(rep: _Report, runs: dict[str, dict[int, Path | None]], doma
     bufferless = [figures.algo_style(a)[0] for a in runs if not _keeps_buffer(a)]
     _curve_figure(rep, runs, "complexity", "Emergent complexity",
                   "Level metrics of the buffer weighted by replay probability, per update (25-update moving average); "
-                  "mean ± s.e. over seeds. DR keeps no buffer.", _COMPLEXITY[domain.name],
+                  "mean ± s.e. over seeds. DR keeps no buffer.",
+                  {m.key: (m.title, m.unit) for m in _LEVEL_METRICS[domain.name]},
                   "no `level_buffer/weighted_*` metrics in the runs' metrics" + (
                       f": {' and '.join(bufferless)} keep{'s' * (len(bufferless) == 1)} no level buffer"
                       if len(bufferless) == len(runs) else ""),
@@ -299,25 +306,26 @@ def _buffer_tables(rep: _Report, runs: dict[str, dict[int, Path | None]], domain
     numbers behind ``complexity.png``, seed by seed (a mean over seeds hides a seed whose
     curriculum went elsewhere)."""
     found = [(a, s, d) for a, seeds in runs.items() for s, d in sorted(seeds.items()) if d is not None]
-    tables = [(m, what, digits, {(a, s): read_scalar(d, m) for a, s, d in found}) for m, what, digits in
-              _BUFFER_TABLES[domain.name]]
-    tables = [t for t in tables if any(t[3].values())]
+    tables = [(m, {(a, s): read_scalar(d, m.key) for a, s, d in found}) for m in _LEVEL_METRICS[domain.name]
+              if m.digits is not None]
+    tables = [t for t in tables if any(t[1].values())]
     if not tables:
         return
-    last = max(c[-1][0] for *_, curves in tables for c in curves.values() if c)
+    last = max(c[-1][0] for _, curves in tables for c in curves.values() if c)
     width = bin_width(last)
     ends = list(range(width, -(-last // width) * width + 1, width))
     rep.add("## Level buffer over training", "",
             f"Replay-weighted level metrics of each run's buffer, mean over the updates of each {width}-update bin "
             "(column: the bin's updates); blank: the run had not reached the bin.", "")
-    for metric, what, digits, curves in tables:
+    for m, curves in tables:
         body = []
         for (algo, seed), curve in curves.items():
             if curve:
                 means = binned_means(curve, width)
                 body.append([f"{figures.algo_style(algo)[0]} seed {seed}",
-                             *(f"{means[e]:.{digits}f}" if e in means else "" for e in ends)])
-        rep.add(f"`{metric}`: {what}.", "", md_table(["run", *(f"{e - width + 1}-{e}" for e in ends)], body), "")
+                             *(f"{means[e]:.{m.digits}f}" if e in means else "" for e in ends)])
+        note = f"; {m.note}" if m.note else ""
+        rep.add(f"`{m.key}`: {m.title} ({m.unit}){note}.", "", md_table(["run", *(f"{e - width + 1}-{e}" for e in ends)], body), "")
 
 
 def _keeps_buffer(algo: str) -> bool:
