@@ -19,7 +19,15 @@ from traced_rl.eval.cli import main as eval_main
 from traced_rl.eval.report import main as report_main
 from traced_rl.eval.report import make_report
 from traced_rl.eval.runs import load_buffer, load_run, load_student, read_scalar, top_buffer_levels
-from traced_rl.eval.tables import bin_width, binned_means, emphasise, load_results, per_env_table
+from traced_rl.eval.tables import (
+    bin_width,
+    binned_means,
+    emphasise,
+    load_results,
+    per_env_table,
+    seed_markdown,
+    seed_means,
+)
 
 from .recipes import load_recipe, run_recipe, run_recipe_here
 
@@ -280,6 +288,25 @@ def write(rows: list[dict], path: Path) -> Path:
     return path
 
 
+def test_seed_means_by_hand():
+    """Suite means per seed: episodes, then envs; a seed not evaluated at a checkpoint
+    leaves a blank and the mean row names how many seeds it has."""
+    rows = [*synthetic_rows({("accel", 0, "A"): [1, 0], ("accel", 0, "B"): [0, 0],       # 0.5, 0.0 -> 0.25
+                             ("accel", 1, "A"): [1, 1], ("accel", 1, "B"): [1, 0],       # 1.0, 0.5 -> 0.75
+                             ("traced", 0, "A"): [1, 1, 1, 0]}),                           # 0.75
+            *synthetic_rows({("accel", 0, "A"): [1, 1], ("accel", 0, "B"): [1, 0]},       # 1.0, 0.5 -> 0.75
+                            checkpoint=20)]
+    means = seed_means(rows)
+    assert means == {"accel": {0: {10: 0.25, 20: 0.75}, 1: {10: 0.75}}, "traced": {0: {10: 0.75}}}
+    assert per_env_table(rows)[10]["mean"]["accel"][:1] == (0.5,)  # the same numbers
+    lines = seed_markdown(means, 2).splitlines()
+    assert lines[0] == "| run | 10 | 20 |"
+    assert lines[2:] == ["| TRACED seed 0 | 0.75 |  |",  # the report's algorithm order: TRACED first
+                         "| ACCEL seed 0 | 0.25 | 0.75 |",
+                         "| ACCEL seed 1 | 0.75 |  |",
+                         "| **ACCEL, mean ± s.e.** | 0.50 ± 0.25 | 0.75 (1 seed) |"]  # s.e. of (0.25, 0.75): 0.25
+
+
 def test_per_env_table_by_hand():
     rows = synthetic_rows({("accel", 0, "A"): [1, 0], ("accel", 1, "A"): [1, 1],     # seeds 0.5, 1.0
                            ("accel", 0, "B"): [0, 0], ("accel", 1, "B"): [1, 0],     # seeds 0.0, 0.5
@@ -414,6 +441,8 @@ def test_report_buffer_tables_give_each_seed_its_bins(tmp_path):
     for r in rows:
         r["run"] = str(a0 if r["seed"] == 0 else a1)
     text = make_report([write(rows, tmp_path / "r.csv")], tmp_path / "report", reps=20, wandb="off").read_text()
+    seeds = text.split("## Suite mean solved rate, seed by seed")[1].split("\n## ")[0]
+    assert "| ACCEL seed 1 | 1.000 |" in seeds and "| **ACCEL, mean ± s.e.** | 0.750 ± 0.250 |" in seeds
     section = text.split("## Level buffer over training")[1].split("\n## ")[0]
     assert "each 2-update bin" in section  # 20 updates in at most 10 bins
     walls = section.split("`level_buffer/weighted_num_blocks`")[1].split("`level_buffer/")[0]

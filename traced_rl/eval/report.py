@@ -6,6 +6,7 @@ reads the table of ``python -m traced_rl.eval`` (``.csv`` / ``.parquet``, one ro
 episode) and, through its ``run`` column, the run dirs' training logs and snapshots, and
 writes ``report/README.md`` with:
 
+* the suite-mean solved rate of every seed at every checkpoint, and its mean ± s.e.;
 * per suite entry, the zero-shot solved rate (mean ± s.e. over seeds) of every algorithm
   at every evaluated checkpoint, best in bold and second underlined (BipedalWalker: also
   the mean return);
@@ -65,6 +66,8 @@ from traced_rl.eval.tables import (
     paper_markdown,
     per_env_markdown,
     per_env_table,
+    seed_markdown,
+    seed_means,
 )
 
 __all__ = ["make_report", "main"]
@@ -175,6 +178,13 @@ def make_report(results: Sequence[str | Path], out: str | Path, *, reps: int = 2
 
 def _tables(rep: _Report, rows: Sequence[dict], domain: Domain, *, paper: bool) -> None:
     suite = rows[0]["suite"]
+    for value, what, digits in [("solved", "solved rate", 3)] + [("return", "mean return", 1)] * (
+            domain.name == "bipedal"):
+        rep.add(f"## Suite mean {what}, seed by seed", "",
+                f"Each seed's {what} averaged over the suite's envs (mean over episodes, then over envs) at every "
+                "evaluated checkpoint (PPO updates); the algorithm's mean ± s.e. over seeds is the `mean` row of the "
+                "per-env tables below; \"(n seeds)\": only n of its seeds were evaluated at that checkpoint.", "",
+                seed_markdown(seed_means(rows, value), digits), "")
     solved = per_env_table(rows, "solved")
     rep.tables["solved_rate"] = solved
     matched = []

@@ -21,7 +21,7 @@ from traced_rl.eval.figures import algo_order, algo_style
 from traced_rl.eval.paper import paper_cells
 
 __all__ = ["METRIC_NAMES", "load_results", "per_env_table", "emphasise", "md_table", "per_env_markdown",
-           "aggregate_markdown", "paper_markdown", "bin_width", "binned_means"]
+           "aggregate_markdown", "paper_markdown", "seed_means", "seed_markdown", "bin_width", "binned_means"]
 
 _TYPES = {"seed": int, "checkpoint": int, "episode": int, "return": float, "solved": float, "length": float,
           "normalized_return": float}
@@ -57,14 +57,39 @@ def load_results(paths: Sequence[str | Path]) -> list[dict]:
     return rows
 
 
+def _env_means(rows: Sequence[dict], value: str) -> dict[tuple[int, str, str, int], float]:
+    """``{(checkpoint, env, algo, seed): mean over episodes}`` of ``value``."""
+    cell: dict[tuple, list[float]] = defaultdict(list)
+    for r in rows:
+        cell[r["checkpoint"], r["env"], r["algo"], r["seed"]].append(r[value])
+    return {k: float(np.mean(v)) for k, v in cell.items()}
+
+
+def _over_seeds(vals: Sequence[float]) -> tuple[float, float]:
+    """Mean and standard error across seeds (s.e. ``nan`` for one seed)."""
+    se = float(np.std(vals, ddof=1) / np.sqrt(len(vals))) if len(vals) > 1 else float("nan")
+    return float(np.mean(vals)), se
+
+
+def seed_means(rows: Sequence[dict], value: str = "solved") -> dict[str, dict[int, dict[int, float]]]:
+    """``{algo: {seed: {checkpoint: suite mean}}}`` of ``value``: each env's mean over
+    episodes, then the mean over the envs that seed was evaluated on at that checkpoint
+    (the numbers behind :func:`per_env_table`'s ``mean`` row)."""
+    per_env: dict[tuple, list[float]] = defaultdict(list)
+    for (ckpt, _, algo, seed), v in _env_means(rows, value).items():
+        per_env[algo, seed, ckpt].append(v)
+    out: dict[str, dict[int, dict[int, float]]] = {}
+    for algo, seed, ckpt in sorted(per_env):
+        out.setdefault(algo, {}).setdefault(seed, {})[ckpt] = float(np.mean(per_env[algo, seed, ckpt]))
+    return {a: out[a] for a in algo_order(out)}
+
+
 def per_env_table(rows: Sequence[dict], value: str = "solved") -> dict[int, dict[str, dict[str, tuple]]]:
     """``{checkpoint: {env (and "mean"): {algo: (mean, s.e., seeds)}}}`` of ``value``: the
     per-seed mean over episodes, then mean and standard error across seeds (``mean``: of
     each seed's mean over envs)."""
-    cell: dict[tuple, list[float]] = defaultdict(list)
-    for r in rows:
-        cell[r["checkpoint"], r["env"], r["algo"], r["seed"]].append(r[value])
-    per_seed = {k: float(np.mean(v)) for k, v in cell.items()}
+    per_seed = _env_means(rows, value)
+    suite = seed_means(rows, value)
     envs = list(dict.fromkeys(r["env"] for r in rows))
     out: dict[int, dict[str, dict[str, tuple]]] = {}
     for ckpt in sorted({r["checkpoint"] for r in rows}):
@@ -77,15 +102,35 @@ def per_env_table(rows: Sequence[dict], value: str = "solved") -> dict[int, dict
             table[env] = {}
             for algo in algo_order(seeds):
                 if env == "mean":
-                    vals = [np.mean([per_seed[ckpt, e, algo, s] for e in envs if (ckpt, e, algo, s) in per_seed])
-                            for s in sorted(seeds[algo])]
+                    vals = [suite[algo][s][ckpt] for s in sorted(seeds[algo])]
                 else:
                     vals = [per_seed[ckpt, env, algo, s] for s in sorted(seeds[algo]) if (ckpt, env, algo, s) in per_seed]
                 if vals:
-                    se = float(np.std(vals, ddof=1) / np.sqrt(len(vals))) if len(vals) > 1 else float("nan")
-                    table[env][algo] = (float(np.mean(vals)), se, len(vals))
+                    table[env][algo] = (*_over_seeds(vals), len(vals))
         out[ckpt] = table
     return out
+
+
+def _seeds_note(n: int, of: int) -> str:
+    return "" if n == of else f" ({n} seed{'s' * (n > 1)})"
+
+
+def seed_markdown(means: dict[str, dict[int, dict[int, float]]], digits: int) -> str:
+    """:func:`seed_means` as Markdown: a row per algorithm x seed and, for two seeds or more,
+    the algorithm's mean ± s.e.; a column per checkpoint, blank where a seed was not
+    evaluated at it (a run still training)."""
+    ckpts = sorted({c for seeds in means.values() for per in seeds.values() for c in per})
+    body = []
+    for algo, seeds in means.items():
+        name = algo_style(algo)[0]
+        body += [[f"{name} seed {s}", *(f"{per[c]:.{digits}f}" if c in per else "" for c in ckpts)]
+                 for s, per in sorted(seeds.items())]
+        if len(seeds) > 1:
+            cells = [[per[c] for per in seeds.values() if c in per] for c in ckpts]
+            body.append([f"**{name}, mean ± s.e.**",
+                         *(_mean_se(*_over_seeds(v), digits) + _seeds_note(len(v), len(seeds)) if v else ""
+                           for v in cells)])
+    return md_table(["run", *map(str, ckpts)], body)
 
 
 def emphasise(values: dict[str, float], *, higher_is_better: bool = True) -> dict[str, str]:
