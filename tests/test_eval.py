@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import ast
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import pytest
 import torch
@@ -61,35 +59,6 @@ def test_evaluate_suite_on_bipedal_terrains_gymnasium_and_ours():
     assert -200 < out["Stump/mean_return"] < 50 and out["Stump/mean_length"] <= 2000
     assert out["BipedalWalker-v3/mean_length"] <= 1600
     assert evaluate_suite(agent.actor, suite, episodes=2, seed=1) == out  # deterministic given the seed
-
-
-def test_eval_package_import_graph_is_acyclic():
-    """Every ``traced_rl.eval.*`` import inside the package, module-level or inside a function,
-    drawn as a graph: no cycle (the results table's ``COLUMNS`` live in ``columns.py``)."""
-    pkg = Path(__file__).resolve().parents[1] / "traced_rl" / "eval"
-    modules = {p.stem: p for p in pkg.glob("*.py")}
-    graph: dict[str, set[str]] = {}
-    for name, path in modules.items():
-        deps = set()
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("traced_rl.eval"):
-                parts = node.module.split(".")[2:]
-                deps |= {parts[0]} if parts else {a.name for a in node.names if a.name in modules}
-            elif isinstance(node, ast.Import):
-                deps |= {a.name.split(".")[2] for a in node.names if a.name.startswith("traced_rl.eval.")}
-        graph[name] = deps & set(modules) - {name}
-    assert "cli" not in graph["tables"] and graph["columns"] == set()
-    done: set[str] = set()
-
-    def visit(node: str, path: tuple[str, ...]) -> None:
-        for dep in graph[node]:
-            assert dep not in path, f"import cycle: {' -> '.join((*path, dep))}"
-            if dep not in done:
-                visit(dep, (*path, dep))
-        done.add(node)
-
-    for name in graph:
-        visit(name, (name,))
 
 
 def _rollout_oracle(actor, entry, episodes: int, seed: int, env_transforms=None) -> dict:

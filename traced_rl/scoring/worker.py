@@ -7,7 +7,7 @@ slower, its rollout 13% slower). A child process has its own interpreter, so on 
 the child, so results are identical to running inline.
 
 The worker knows nothing about ATPL: it runs any picklable :class:`Engine` (in this
-package, ``atpl.TransitionTrainer``, the same object that runs inline or in a thread).
+package, ``transition.TransitionTrainer``, the same object that runs inline or in a thread).
 The engine is pickled into the child, whose unpickling imports the engine's module; this
 module imports nothing from ``traced_rl``, so the import graph stays acyclic.
 

@@ -27,9 +27,9 @@ import torch
 from traced_rl.curriculum.config import PRESETS
 from traced_rl.curriculum.loop import ALGORITHMS
 from traced_rl.precision import check_autocast
-from traced_rl.scoring.atpl import TRAIN_STEPS
 from traced_rl.scoring.novelty import COVARIANCES
 from traced_rl.scoring.regret import LEVEL_SCORES, REDUCTIONS
+from traced_rl.scoring.transition import TRAIN_STEPS
 from traced_rl.scoring.value import SCORES
 
 __all__ = ["Key", "Schema", "ConfigError", "COMMON_KEYS", "flatten"]
