@@ -75,8 +75,12 @@ def seed_means(rows: Sequence[dict], value: str = "solved") -> dict[str, dict[in
     """``{algo: {seed: {checkpoint: suite mean}}}`` of ``value``: each env's mean over
     episodes, then the mean over the envs that seed was evaluated on at that checkpoint
     (the numbers behind :func:`per_env_table`'s ``mean`` row)."""
+    return _suite_means(_env_means(rows, value))
+
+
+def _suite_means(env_means: dict[tuple[int, str, str, int], float]) -> dict[str, dict[int, dict[int, float]]]:
     per_env: dict[tuple, list[float]] = defaultdict(list)
-    for (ckpt, _, algo, seed), v in _env_means(rows, value).items():
+    for (ckpt, _, algo, seed), v in env_means.items():
         per_env[algo, seed, ckpt].append(v)
     out: dict[str, dict[int, dict[int, float]]] = {}
     for algo, seed, ckpt in sorted(per_env):
@@ -89,7 +93,7 @@ def per_env_table(rows: Sequence[dict], value: str = "solved") -> dict[int, dict
     per-seed mean over episodes, then mean and standard error across seeds (``mean``: of
     each seed's mean over envs)."""
     per_seed = _env_means(rows, value)
-    suite = seed_means(rows, value)
+    suite = _suite_means(per_seed)
     envs = list(dict.fromkeys(r["env"] for r in rows))
     out: dict[int, dict[str, dict[str, tuple]]] = {}
     for ckpt in sorted({r["checkpoint"] for r in rows}):
@@ -111,8 +115,8 @@ def per_env_table(rows: Sequence[dict], value: str = "solved") -> dict[int, dict
     return out
 
 
-def _seeds_note(n: int, of: int) -> str:
-    return "" if n == of else f" ({n} seed{'s' * (n > 1)})"
+def _seeds(n: int) -> str:
+    return f"{n} seed{'s' * (n > 1)}"
 
 
 def seed_markdown(means: dict[str, dict[int, dict[int, float]]], digits: int) -> str:
@@ -128,7 +132,8 @@ def seed_markdown(means: dict[str, dict[int, dict[int, float]]], digits: int) ->
         if len(seeds) > 1:
             cells = [[per[c] for per in seeds.values() if c in per] for c in ckpts]
             body.append([f"**{name}, mean ± s.e.**",
-                         *(_mean_se(*_over_seeds(v), digits) + _seeds_note(len(v), len(seeds)) if v else ""
+                         *(_mean_se(*_over_seeds(v), digits) + ("" if len(v) == len(seeds) else f" ({_seeds(len(v))})")
+                           if v else ""
                            for v in cells)])
     return md_table(["run", *map(str, ckpts)], body)
 
@@ -172,7 +177,7 @@ def per_env_markdown(table: dict[str, dict[str, tuple]], digits: int) -> str:
             row.append(_mark(_mean_se(*cells[a][:2], digits), ranks.get(a)))
         body.append(row)
     seeds = {a: max(c[a][2] for c in table.values() if a in c) for a in algos}
-    header = ["env", *(f"{algo_style(a)[0]} ({seeds[a]} seed{'s' * (seeds[a] > 1)})" for a in algos)]
+    header = ["env", *(f"{algo_style(a)[0]} ({_seeds(seeds[a])})" for a in algos)]
     return md_table(header, body)
 
 
