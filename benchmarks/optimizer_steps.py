@@ -9,7 +9,8 @@ the parameters), in the same run, on the two optimizers of a TRACED maze cycle:
 
 Both variants start from the same weights and see the same batches, interleaved (who goes
 first alternates); the table gives the median seconds per call and checks that the two
-ended with the same weights bit for bit (``traced_rl.optim``).
+ended with the same weights bit for bit. On the 2-vCPU EPYC VM the two were within 5% of
+each other (docs/benchmarks.md), so the library keeps torch's default.
 
     python benchmarks/optimizer_steps.py [--threads 1] [--repeats 7]
 """

@@ -28,7 +28,6 @@ from torchrl.modules import GRUModule, LSTMModule, set_recurrent_mode
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from traced_rl.optim import load_optimizer_state
 from traced_rl.shapes import padded_index
 
 __all__ = ["PPOConfig", "PPO", "BIPEDAL_PPO", "explained_variance"]
@@ -156,8 +155,7 @@ class PPO:
                     seen.add(id(p))
                     params.append(p)
         self.params = list(params)
-        # foreach: the same numbers as torch's CPU default, less Python per step (traced_rl.optim)
-        self.optimizer = torch.optim.Adam(self.params, lr=cfg.lr, eps=cfg.adam_eps, foreach=True)
+        self.optimizer = torch.optim.Adam(self.params, lr=cfg.lr, eps=cfg.adam_eps)
         self.num_updates = 0
 
     @torch.no_grad()
@@ -267,5 +265,5 @@ class PPO:
         return {"optimizer": self.optimizer.state_dict(), "num_updates": self.num_updates}
 
     def load_state_dict(self, state: dict) -> None:
-        load_optimizer_state(self.optimizer, state["optimizer"])
+        self.optimizer.load_state_dict(state["optimizer"])
         self.num_updates = int(state["num_updates"])

@@ -19,7 +19,6 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from traced_rl.optim import load_optimizer_state
 from traced_rl.scoring.episodes import Episodes
 from traced_rl.shapes import bucket, pad_rows
 
@@ -268,8 +267,7 @@ class TransitionTrainer:
                  max_grad_norm: float | None, steps_per_batch: int, train_steps: str,
                  autocast_dtype: torch.dtype | None):
         self.model = model
-        # foreach: the same numbers as torch's CPU default, less Python per step (traced_rl.optim)
-        self.optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay, foreach=True)
+        self.optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
         self.loss, self.max_grad_norm, self.autocast_dtype = loss, max_grad_norm, autocast_dtype
         self.steps_per_batch, self.train_steps = steps_per_batch, train_steps
         self.last_train_loss: float | None = None
@@ -391,4 +389,4 @@ class TransitionTrainer:
 
     def load_training_state(self, state: dict) -> None:
         self.model.load_state_dict(state["model"])
-        load_optimizer_state(self.optimizer, state["optimizer"])
+        self.optimizer.load_state_dict(state["optimizer"])
