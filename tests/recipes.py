@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import subprocess
 import sys
 from pathlib import Path
@@ -38,6 +39,14 @@ def run_recipe_here(name: str, *overrides: str) -> None:
     (~4 s per run on a 2-core machine). For runs whose results, not whose exit or output, a
     test checks; what the run changes in the process (argv, logging, warnings capture, torch
     threads, the cwd) is put back. Raises ``AssertionError`` if the recipe exits non-zero."""
+    code, _ = _run_here(name, overrides)
+    if code not in (None, 0):
+        raise AssertionError(f"recipes/{name}.py {' '.join(overrides)} exited with {code}")
+
+
+def _run_here(name: str, overrides: tuple[str, ...], stderr=None) -> tuple[object, str]:
+    """Run the recipe in this process (see :func:`run_recipe_here`); returns its exit code
+    (``None`` for a normal return) and, with ``stderr`` a ``StringIO``, what it wrote there."""
     import logging
     import os
     import runpy
@@ -48,11 +57,12 @@ def run_recipe_here(name: str, *overrides: str) -> None:
     saved = [(lg.handlers[:], lg.level, lg.propagate, lg.disabled) for lg in loggers]
     argv, cwd, threads = sys.argv[:], os.getcwd(), torch.get_num_threads()
     sys.argv = [str(RECIPES / f"{name}.py"), *overrides]
+    code = None
     try:
-        runpy.run_path(sys.argv[0], run_name="__main__")  # as `python <file>`: Hydra finds config/ beside it
+        with _tee_stderr(stderr) if stderr is not None else contextlib.nullcontext():
+            runpy.run_path(sys.argv[0], run_name="__main__")  # as `python <file>`: Hydra finds config/ beside it
     except SystemExit as exit_:
-        if exit_.code not in (None, 0):
-            raise AssertionError(f"recipes/{name}.py {' '.join(overrides)} exited with {exit_.code}") from None
+        code = exit_.code
     finally:
         sys.argv = argv
         os.chdir(cwd)
@@ -68,6 +78,32 @@ def run_recipe_here(name: str, *overrides: str) -> None:
                     lg.addHandler(handler)
             lg.setLevel(level)
             lg.propagate, lg.disabled = propagate, disabled
+    return code, stderr.getvalue() if stderr is not None else ""
+
+
+@contextlib.contextmanager
+def _tee_stderr(copy):
+    """What is written to ``sys.stderr`` also goes to ``copy``; ``sys.stderr`` stays the same
+    object. Not ``contextlib.redirect_stderr``: Hydra's job logging closes every logging
+    handler in the process, and absl's handler (imported with the report's dependencies)
+    closes its stream unless that stream is ``sys.stderr`` at that moment: under a redirect it
+    would close pytest's capture file, and every later test of the process would fail."""
+    stream = sys.stderr
+    had_own, own = "write" in vars(stream), vars(stream).get("write")  # wandb patches it on import
+    write = stream.write
+
+    def tee(s):
+        copy.write(s)
+        return write(s)
+
+    stream.write = tee
+    try:
+        yield
+    finally:
+        if had_own:
+            stream.write = own
+        else:
+            del stream.write
 
 
 def recipe_config(name: str, *overrides: str) -> dict:
@@ -84,10 +120,13 @@ def recipe_config(name: str, *overrides: str) -> dict:
 
 def assert_fails_before_any_work(name: str, *overrides: str, message: str, run_dir: Path) -> None:
     """The recipe exits non-zero (2 for a value the schema refuses, 1 for a key Hydra does not
-    know), names ``message`` on stderr and makes no ``run_dir``."""
-    out = run_recipe(name, *overrides, "updates=2", f"hydra.run.dir={run_dir}", check=False)
-    assert out.returncode in (1, 2), out.stderr[-2000:]
-    assert message in out.stderr, out.stderr[-2000:]
+    know), names ``message`` on stderr and makes no ``run_dir``. Run in this process (the
+    interpreter's own exit code and stderr are checked by ``test_schema``'s subprocess test)."""
+    import io
+
+    code, err = _run_here(name, (*overrides, "updates=2", f"hydra.run.dir={run_dir}"), stderr=io.StringIO())
+    assert code in (1, 2), err[-2000:]
+    assert message in err, err[-2000:]
     assert not run_dir.exists()
 
 
