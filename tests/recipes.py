@@ -89,7 +89,7 @@ def _tee_stderr(copy):
     closes its stream unless that stream is ``sys.stderr`` at that moment: under a redirect it
     would close pytest's capture file, and every later test of the process would fail."""
     stream = sys.stderr
-    had_own, own = "write" in vars(stream), vars(stream).get("write")  # wandb patches it on import
+    own = vars(stream).get("write")  # an instance-level write: wandb patches one in on import
     write = stream.write
 
     def tee(s):
@@ -100,7 +100,7 @@ def _tee_stderr(copy):
     try:
         yield
     finally:
-        if had_own:
+        if own is not None:
             stream.write = own
         else:
             del stream.write
