@@ -327,6 +327,35 @@ def test_state_dict_and_dumps_round_trip_restore_identical_sampling(tmp_path):
         assert len(other) == len(buf) == 5
 
 
+def test_storage_rows_no_level_was_written_to_are_zero_in_checkpoints(monkeypatch, tmp_path):
+    # LazyTensorStorage allocates with empty_like: make that memory junk on purpose
+    real = torch.empty_like
+
+    def junk(x, *args, **kwargs):
+        out = real(x, *args, **kwargs)
+        return out.apply_(lambda t: t.fill_(1)) if hasattr(out, "apply_") else out.fill_(1)
+
+    monkeypatch.setattr(torch, "empty_like", junk)
+    buf = buffer([1.0, 2.0, 3.0], capacity=8)
+    monkeypatch.setattr(torch, "empty_like", real)
+    stored = buf._rb.storage._storage  # what state_dict() and dumps() write
+    assert stored.walls.shape == (8, 9, 9)
+    for key, value in stored.items(True, True):
+        assert not value[3:].any(), f"rows 3-7 of {key} hold junk"
+    assert (stored[:3].to_tensordict() == levels(3).to_tensordict()).all()
+
+    # a checkpoint written before the rows were zeroed is cleaned on load, both ways
+    buf._rb.storage._storage[3:].apply_(lambda t: t.fill_(1))
+    buf.dumps(tmp_path / "buf")
+    state = buf.state_dict()
+    for load in (lambda b: b.load_state_dict(state), lambda b: b.loads(tmp_path / "buf")):
+        other = LevelBuffer(capacity=8, temperature=1.0, staleness_coef=0.0, seed=0)
+        load(other)
+        rows = other._rb.storage._storage
+        assert not any(v[3:].any() for v in rows.values(True, True))
+        assert (other.levels(torch.arange(3)).to_tensordict() == levels(3).to_tensordict()).all()
+
+
 def test_loading_state_from_another_config_is_refused(tmp_path):
     buf = buffer([1.0, 2.0], capacity=4)
     buf.dumps(tmp_path / "buf")

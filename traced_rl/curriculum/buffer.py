@@ -241,8 +241,11 @@ class LevelBuffer:
         # overwrites must not (the default cursor update would inflate it)
         grow = slot_t >= len(storage)
         if bool(grow.any()):
+            first = not storage.initialized
             order = torch.argsort(slot_t[grow])
             storage.set(slot_t[grow][order], levels[row_t[grow][order]], set_cursor=True)
+            if first:  # the lazy storage is allocated uninitialised: keep checkpoints free of junk
+                self._zero_unwritten()
         if bool((~grow).any()):
             kept = row_t[~grow]
             same = kept.numel() == levels.shape[0] and bool((kept == torch.arange(kept.numel())).all())
@@ -573,10 +576,21 @@ class LevelBuffer:
             self._rb.storage.load_state_dict(state["storage"])
             self.sampler.load_state_dict(state["sampler"])
             self._load_extra(state)
+            self._zero_unwritten()  # checkpoints written before this was done carry junk there
         except Exception as err:
             self._restore(backup)
             raise ValueError(f"level buffer state could not be loaded ({type(err).__name__}: {err}); "
                              "the buffer is unchanged") from err
+
+    def _zero_unwritten(self) -> None:
+        """Zero the storage rows no level was written to (slots at or beyond ``len(storage)``).
+
+        They are never read, but ``LazyTensorStorage`` allocates with ``empty_like``, so
+        without this two identical runs write different checkpoint bytes (and a checkpoint
+        carries whatever memory the process had freed)."""
+        storage = self._rb.storage
+        if storage.initialized and len(storage) < self.capacity:
+            storage._storage[len(storage):].zero_()
 
     def _restore(self, state: dict[str, Any]) -> None:
         self._rb.storage.load_state_dict(state["storage"])
@@ -596,3 +610,4 @@ class LevelBuffer:
         self._check_config(json.loads((path / "config.json").read_text()), f"level buffer at {path}")
         self._rb.loads(path / "replay_buffer")
         self._load_extra(torch.load(path / "level_buffer.pt", weights_only=False))
+        self._zero_unwritten()
