@@ -3,6 +3,7 @@
     python recipes/buffer_census.py results/maze
     python recipes/buffer_census.py results/maze/traced_seed1 --checkpoints 5000 7500
     python recipes/buffer_census.py results/maze --rescore
+    python recipes/buffer_census.py results/maze --complexity
 
 For each run (a run dir, or the run dirs one level below the path, as
 ``recipes/eval_snapshots.py`` finds them) and each of its snapshots, one Markdown row: how
@@ -18,6 +19,13 @@ highest replay weight once more (one rollout each, the run's own RNG state, the 
 model not trained) and splits their new scores into the per-step value score (PVL) and ATPL
 and the length of the complete episodes, the factor the reference preset's episode-sum
 scores multiply them by (spec §9.1). Nothing in the run dir changes.
+
+``--complexity`` gives each snapshot's level complexity split the same way: the mean walls of
+the solvable and of the unsolvable levels and the mean shortest path of the solvable ones,
+unweighted means over the buffer's levels. The logged ``level_buffer/weighted_*`` curves (the
+paper's Fig. 5 quantities) weight by replay probability and count an unsolvable level's path
+as the interior cells + 1, so they cannot tell a longer solvable path from more unsolvable
+levels; this can.
 """
 
 from __future__ import annotations
@@ -60,6 +68,39 @@ def census_rows(tree: Path, checkpoints: Sequence[int] | None = None) -> list[li
                          *("–" if math.isnan(side[k]) else f"{side[k]:.{d}f}"
                            for k, d in (("difficulty", 2), ("co_learnability", 2), ("staleness", 0))
                            for side in (yes, no))])
+    return rows
+
+
+def _mean(values: torch.Tensor, mask: torch.Tensor) -> str:
+    """``values[mask]``'s mean to one decimal, "–" for an empty mask."""
+    return f"{float(values[mask].float().mean()):.1f}" if mask.any() else "–"
+
+
+COMPLEXITY_HEADER = ["run", "updates", "solvable levels", "walls: solvable", "walls: unsolvable",
+                     "shortest path: solvable"]
+
+
+def complexity_rows(tree: Path, checkpoints: Sequence[int] | None = None) -> list[list[str]]:
+    """One row of :data:`COMPLEXITY_HEADER` per run x snapshot with a maze buffer ("–": no
+    level of that kind). ``KeyError`` when the buffer keeps no maze metrics."""
+    rows = []
+    for run in find_runs(tree):
+        for updates in sorted(run.snapshots):
+            if checkpoints and updates not in checkpoints:
+                continue
+            buffer = load_buffer(run, updates)
+            if buffer is None:
+                break
+            s = buffer.sampler
+            missing = {"solvable", "num_blocks", "shortest_path_length"} - set(s.extras)
+            if missing:
+                raise KeyError(f"the level buffer of {run.path.name} keeps no level metric {sorted(missing)}; "
+                               f"it keeps {sorted(s.extras)}")
+            solvable = s.extras["solvable"].bool()
+            yes, no = s.valid & solvable, s.valid & ~solvable
+            rows.append([run.path.name, str(updates), f"{int(yes.sum())} of {int(s.valid.sum())}",
+                         _mean(s.extras["num_blocks"], yes), _mean(s.extras["num_blocks"], no),
+                         _mean(s.extras["shortest_path_length"], yes)])
     return rows
 
 
@@ -130,18 +171,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--rescore", action="store_true",
                         help="play each run's top solvable and unsolvable levels again from its checkpoint.pt "
                              "and split their scores (see above)")
+    parser.add_argument("--complexity", action="store_true",
+                        help="walls and shortest path of the solvable and unsolvable levels per snapshot (see above)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     try:
-        rows = rescore_rows(args.tree) if args.rescore else census_rows(args.tree, args.checkpoints)
+        if args.rescore and args.complexity:
+            raise ValueError("--rescore and --complexity are two different tables: pass one of them")
+        if args.rescore:
+            header, rows = RESCORE_HEADER, rescore_rows(args.tree)
+        elif args.complexity:
+            header, rows = COMPLEXITY_HEADER, complexity_rows(args.tree, args.checkpoints)
+        else:
+            header, rows = HEADER, census_rows(args.tree, args.checkpoints)
     except (FileNotFoundError, KeyError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     if not rows:
         print(f"error: no level buffer in the snapshots of {args.tree}", file=sys.stderr)
         return 2
-    print(md_table(RESCORE_HEADER if args.rescore else HEADER, rows))
+    print(md_table(header, rows))
     return 0
 
 

@@ -224,6 +224,19 @@ def test_buffer_census_recipe_counts_what_a_bfs_finds(runs, capsys):
     weights = buffer.level_weights()[slots]
     assert float(lines[1][4]) == pytest.approx(float(weights[~buffer.levels(slots).is_solvable()].sum()), abs=0.006)
     assert main([str(runs["dr"])]) == 2 and "no level buffer" in capsys.readouterr().err
+    # --complexity: the snapshot's levels measured again (BFS), split by solvability
+    assert main([str(runs["accel"].parent), "--complexity", "--checkpoints", "4"]) == 0
+    rows = [x.strip("| ").split(" | ") for x in capsys.readouterr().out.splitlines()[2:]]
+    assert [r[:2] for r in rows] == [["accel", "4"]]
+    levels = buffer.levels(slots)
+    ok = levels.is_solvable()
+    assert rows[0][2] == f"{int(ok.sum())} of {len(slots)}"
+    assert float(rows[0][3]) == pytest.approx(float(levels.num_blocks()[ok].float().mean()), abs=0.05)
+    assert float(rows[0][5]) == pytest.approx(float(levels.shortest_path_length()[ok].float().mean()), abs=0.05)
+    expect = f"{float(levels.num_blocks()[~ok].float().mean()):.1f}" if (~ok).any() else "–"
+    assert rows[0][4] == expect
+    assert main([str(runs["accel"]), "--complexity", "--rescore"]) == 2
+    assert "two different tables" in capsys.readouterr().err
     # --rescore: the resume state's top levels played again; ACCEL has no ATPL; nothing changes on disk
     before = {p: p.read_bytes() for p in runs["accel"].rglob("*.pt")}
     assert main([str(runs["accel"]), "--rescore"]) == 0
