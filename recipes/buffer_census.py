@@ -33,12 +33,13 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import torch
 
-from traced_rl.eval.runs import load_buffer
+from traced_rl.curriculum.buffer import LevelBuffer
+from traced_rl.eval.runs import RunDir, load_buffer
 from traced_rl.eval.tables import md_table
 from traced_rl.train.checkpoint import load_run_state
 from traced_rl.train.launch import prepare
@@ -51,9 +52,9 @@ HEADER = ["run", "updates", "levels", "unsolvable", "their replay weight", "scor
           "CL: solvable", "CL: unsolvable", "staleness: solvable", "staleness: unsolvable"]
 
 
-def census_rows(tree: Path, checkpoints: Sequence[int] | None = None) -> list[list[str]]:
-    """One row of :data:`HEADER` per run x snapshot (runs without a level buffer: none)."""
-    rows = []
+def _snapshot_buffers(tree: Path, checkpoints: Sequence[int] | None) -> Iterator[tuple[RunDir, int, LevelBuffer]]:
+    """Each run's snapshots with their level buffers, in update order (a run without a
+    buffer, DR: none); ``checkpoints``: only these updates."""
     for run in find_runs(tree):
         for updates in sorted(run.snapshots):
             if checkpoints and updates not in checkpoints:
@@ -61,13 +62,20 @@ def census_rows(tree: Path, checkpoints: Sequence[int] | None = None) -> list[li
             buffer = load_buffer(run, updates)
             if buffer is None:
                 break  # DR: no buffer at any snapshot
-            c = buffer.census("solvable")
-            yes, no = c[True], c[False]
-            rows.append([run.path.name, str(updates), f"{yes['levels'] + no['levels']:.0f}", f"{no['levels']:.0f}",
-                         f"{no['replay_weight']:.2f}",
-                         *("–" if math.isnan(side[k]) else f"{side[k]:.{d}f}"
-                           for k, d in (("difficulty", 2), ("co_learnability", 2), ("staleness", 0))
-                           for side in (yes, no))])
+            yield run, updates, buffer
+
+
+def census_rows(tree: Path, checkpoints: Sequence[int] | None = None) -> list[list[str]]:
+    """One row of :data:`HEADER` per run x snapshot (runs without a level buffer: none)."""
+    rows = []
+    for run, updates, buffer in _snapshot_buffers(tree, checkpoints):
+        c = buffer.census("solvable")
+        yes, no = c[True], c[False]
+        rows.append([run.path.name, str(updates), f"{yes['levels'] + no['levels']:.0f}", f"{no['levels']:.0f}",
+                     f"{no['replay_weight']:.2f}",
+                     *("–" if math.isnan(side[k]) else f"{side[k]:.{d}f}"
+                       for k, d in (("difficulty", 2), ("co_learnability", 2), ("staleness", 0))
+                       for side in (yes, no))])
     return rows
 
 
@@ -84,23 +92,17 @@ def complexity_rows(tree: Path, checkpoints: Sequence[int] | None = None) -> lis
     """One row of :data:`COMPLEXITY_HEADER` per run x snapshot with a maze buffer ("–": no
     level of that kind). ``KeyError`` when the buffer keeps no maze metrics."""
     rows = []
-    for run in find_runs(tree):
-        for updates in sorted(run.snapshots):
-            if checkpoints and updates not in checkpoints:
-                continue
-            buffer = load_buffer(run, updates)
-            if buffer is None:
-                break
-            s = buffer.sampler
-            missing = {"solvable", "num_blocks", "shortest_path_length"} - set(s.extras)
-            if missing:
-                raise KeyError(f"the level buffer of {run.path.name} keeps no level metric {sorted(missing)}; "
-                               f"it keeps {sorted(s.extras)}")
-            solvable = s.extras["solvable"].bool()
-            yes, no = s.valid & solvable, s.valid & ~solvable
-            rows.append([run.path.name, str(updates), f"{int(yes.sum())} of {int(s.valid.sum())}",
-                         _mean(s.extras["num_blocks"], yes), _mean(s.extras["num_blocks"], no),
-                         _mean(s.extras["shortest_path_length"], yes)])
+    for run, updates, buffer in _snapshot_buffers(tree, checkpoints):
+        s = buffer.sampler
+        missing = {"solvable", "num_blocks", "shortest_path_length"} - set(s.extras)
+        if missing:
+            raise KeyError(f"the level buffer of {run.path.name} keeps no level metric {sorted(missing)}; "
+                           f"it keeps {sorted(s.extras)}")
+        solvable = s.extras["solvable"].bool()
+        yes, no = s.valid & solvable, s.valid & ~solvable
+        rows.append([run.path.name, str(updates), f"{int(yes.sum())} of {int(s.valid.sum())}",
+                     _mean(s.extras["num_blocks"], yes), _mean(s.extras["num_blocks"], no),
+                     _mean(s.extras["shortest_path_length"], yes)])
     return rows
 
 
