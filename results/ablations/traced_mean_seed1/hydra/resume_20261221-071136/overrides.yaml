@@ -1,0 +1,7 @@
+- algo=traced
+- seed=1
+- scores.reduction=mean
+- resume=auto
+- checkpoint.interval=2500
+- updates=10000
+- time_limit_minutes=150
