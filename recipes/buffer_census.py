@@ -73,15 +73,9 @@ def census_rows(tree: Path, checkpoints: Sequence[int] | None = None) -> list[li
         yes, no = c[True], c[False]
         rows.append([run.path.name, str(updates), f"{yes['levels'] + no['levels']:.0f}", f"{no['levels']:.0f}",
                      f"{no['replay_weight']:.2f}",
-                     *("–" if math.isnan(side[k]) else f"{side[k]:.{d}f}"
-                       for k, d in (("difficulty", 2), ("co_learnability", 2), ("staleness", 0))
+                     *(_fmt(side, k, d) for k, d in (("difficulty", 2), ("co_learnability", 2), ("staleness", 0))
                        for side in (yes, no))])
     return rows
-
-
-def _mean(values: torch.Tensor, mask: torch.Tensor) -> str:
-    """``values[mask]``'s mean to one decimal, "–" for an empty mask."""
-    return f"{float(values[mask].float().mean()):.1f}" if mask.any() else "–"
 
 
 COMPLEXITY_HEADER = ["run", "updates", "solvable levels", "walls: solvable", "walls: unsolvable",
@@ -93,17 +87,19 @@ def complexity_rows(tree: Path, checkpoints: Sequence[int] | None = None) -> lis
     level of that kind). ``KeyError`` when the buffer keeps no maze metrics."""
     rows = []
     for run, updates, buffer in _snapshot_buffers(tree, checkpoints):
-        s = buffer.sampler
-        missing = {"solvable", "num_blocks", "shortest_path_length"} - set(s.extras)
+        yes, no = (c := buffer.census("solvable"))[True], c[False]
+        missing = {"num_blocks", "shortest_path_length"} - set(yes)
         if missing:
-            raise KeyError(f"the level buffer of {run.path.name} keeps no level metric {sorted(missing)}; "
-                           f"it keeps {sorted(s.extras)}")
-        solvable = s.extras["solvable"].bool()
-        yes, no = s.valid & solvable, s.valid & ~solvable
-        rows.append([run.path.name, str(updates), f"{int(yes.sum())} of {int(s.valid.sum())}",
-                     _mean(s.extras["num_blocks"], yes), _mean(s.extras["num_blocks"], no),
-                     _mean(s.extras["shortest_path_length"], yes)])
+            raise KeyError(f"the level buffer of {run.path.name} keeps no level metric {sorted(missing)}")
+        rows.append([run.path.name, str(updates), f"{yes['levels']:.0f} of {yes['levels'] + no['levels']:.0f}",
+                     *(_fmt(side, k) for side, k in ((yes, "num_blocks"), (no, "num_blocks"),
+                                                     (yes, "shortest_path_length")))])
     return rows
+
+
+def _fmt(side: dict[str, float], key: str, digits: int = 1) -> str:
+    """``side[key]`` to ``digits`` decimals, "–" for NaN (no level of that kind)."""
+    return "–" if math.isnan(side[key]) else f"{side[key]:.{digits}f}"
 
 
 RESCORE_HEADER = ["run", "updates", "kind of level", "their replay weight", "stored score", "new score",

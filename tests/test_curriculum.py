@@ -221,6 +221,9 @@ def test_census_splits_the_buffer_by_solvability():
     assert c[False]["levels"] == 1 and c[False]["replay_weight"] == pytest.approx(6 / 11)
     assert c[True]["levels"] == 2 and c[True]["replay_weight"] == pytest.approx((1 / 2 + 1 / 3) * 6 / 11)
     assert c[True]["difficulty"] == pytest.approx(1.5) and c[False]["difficulty"] == pytest.approx(3.0)
+    # the level metrics too, unweighted: the open room has no inner walls and a 4-move path
+    assert c[True]["num_blocks"] == 0 and c[False]["num_blocks"] == 2
+    assert c[True]["shortest_path_length"] == 4 and "solvable" not in c[True]
     empty = LevelBuffer(capacity=2, seed=0)
     empty.insert_batch(torch.stack([open_room]), torch.tensor([1.0]))
     assert empty.census()[False]["levels"] == 0 and math.isnan(empty.census()[False]["difficulty"])

@@ -518,8 +518,9 @@ class LevelBuffer:
         """The buffer split by a boolean level metric (maze: ``solvable``): for each side
         (``True`` / ``False``), ``levels`` (how many), ``replay_weight`` (their total replay
         probability) and the mean ``difficulty``, ``co_learnability`` and ``staleness`` of its
-        levels (NaN for a side without levels). ``KeyError`` naming the kept metrics when
-        ``flag`` is not one of them."""
+        levels and of every other kept level metric (maze: ``num_blocks``,
+        ``shortest_path_length``), unweighted (NaN for a side without levels). ``KeyError``
+        naming the kept metrics when ``flag`` is not one of them."""
         s = self.sampler
         if flag not in s.extras:
             raise KeyError(f"the level buffer keeps no level metric {flag!r}; it keeps {sorted(s.extras)}")
@@ -529,8 +530,9 @@ class LevelBuffer:
         out = {}
         for side in (True, False):
             m = valid & (on == side)
-            means = {k: float(getattr(s, k).numpy()[m].mean()) if m.any() else float("nan")
-                     for k in ("difficulty", "co_learnability", "staleness")}
+            columns = {k: getattr(s, k) for k in ("difficulty", "co_learnability", "staleness")}
+            columns.update((k, v) for k, v in s.extras.items() if k != flag)
+            means = {k: float(v.numpy()[m].mean()) if m.any() else float("nan") for k, v in columns.items()}
             out[side] = {"levels": float(m.sum()), "replay_weight": float(p[m].sum()), **means}
         return out
 
