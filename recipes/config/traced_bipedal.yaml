@@ -63,6 +63,9 @@ level_buffer:
   num_parents: 4      # levels edited per replay cycle: 4 parents x 1 child each with 4 envs (spec §3.1)
   replay_draws: null  # episode (a new buffer draw at every episode end) | rollout (one level per slot
                       # and replay rollout); null: reference episode, paper rollout
+  defer_admissions: false  # admit new levels and children one cycle later, when their scores arrive, so that
+                      # ATPL scoring overlaps the next rollout and PPO update (issue 41); the next cycle's
+                      # draws then see the buffer without them: off in both presets
 
 scores:
   value_score: pvl    # pvl | maxmc | value_l1 | entropy

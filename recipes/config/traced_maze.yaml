@@ -58,6 +58,9 @@ level_buffer:
   num_parents: 4
   replay_draws: null  # episode (a new buffer draw at every episode end) | rollout (one level per slot
                       # and replay rollout); null: reference episode, paper rollout
+  defer_admissions: false  # admit new levels and children one cycle later, when their scores arrive, so that
+                      # ATPL scoring overlaps the next rollout and PPO update (issue 41); the next cycle's
+                      # draws then see the buffer without them: off in both presets
   reject_unsolvable: false  # keep new levels and children whose goal is unreachable out of the buffer
                       # (they are still played); the official code's --reject_unsolvable_seeds, off in
                       # both presets as in its maze scripts

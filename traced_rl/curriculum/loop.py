@@ -45,8 +45,10 @@ from __future__ import annotations
 import time
 from collections import defaultdict
 from collections.abc import Callable
+from concurrent.futures import Future
 from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -110,6 +112,25 @@ _FRESH_ID_BASE = 1 << 40  # ids of levels not (yet) in the buffer, far from the 
 
 
 @dataclass
+class _Admission:
+    """Levels scored in a cycle, waiting to enter the buffer.
+
+    ``kind``: ``"new"`` or ``"edit"``; ``scores``: a future of (or) the per-level scores of
+    the rollout; ``levels``: the played levels (``[num_envs]``, new levels and competing
+    children) or the children (``[num_parents]``, ``children="replace"``, indexed by the
+    scores' rows); ``observed``: the staleness clock at their draw (``int64[num_envs]``, or
+    ``None`` for replaced children); ``parents``: ``int64[num_parents]`` buffer slots the
+    children replace, or ``None``.
+    """
+
+    kind: str
+    scores: Any
+    levels: Any
+    observed: torch.Tensor | None
+    parents: torch.Tensor | None = None
+
+
+@dataclass
 class LoopCounters:
     cycles: int = 0
     new_cycles: int = 0
@@ -147,6 +168,12 @@ class UEDLoop:
             ``env.rollout(steps, actor, tensordict=reset_td, break_when_any_done=False,
             auto_reset=False)`` such as :class:`~traced_rl.envs.maze.rollout.MazeRollout`
             (the same batch without TorchRL's per-step overhead); default ``None``: TorchRL's.
+        defer_admissions: admit new levels and children at the next cycle (before its own
+            buffer writes) instead of waiting for their scores now, so that a background
+            transition model scores them while the next rollout and PPO update run. The
+            buffer's writes keep their order; what changes is that the next cycle's draws
+            (replay decision, replay levels, staleness) see the buffer without them. Off in
+            both presets; :meth:`pending_state` is what a checkpoint keeps of them.
 
     ``env`` may have a batch of several dims (a ``ParallelEnv`` of ``[workers, envs]``): its
     slots are numbered row-major, and rollouts are flattened to ``[num_envs, T]``.
@@ -157,7 +184,8 @@ class UEDLoop:
                  num_parents: int = 4, return_key: NestedKey = ("next", "reward"), solved_threshold: float = 0.0,
                  buffer_metrics: Callable[[LevelBuffer], dict[str, float]] | None = None,
                  replay_draws: str = "rollout", teacher: Teacher | None = None,
-                 rollout: Callable[[int, TensorDictBase], TensorDictBase] | None = None):
+                 rollout: Callable[[int, TensorDictBase], TensorDictBase] | None = None,
+                 defer_admissions: bool = False):
         if algo not in ALGORITHMS:
             raise ValueError(f"unknown algo {algo!r}; choose from {sorted(ALGORITHMS)}")
         if replay_draws not in REPLAY_DRAWS:
@@ -194,6 +222,8 @@ class UEDLoop:
         self.num_envs = env.batch_size.numel()
         if spec.editor and self.num_envs % num_parents:
             raise ValueError(f"num_envs ({self.num_envs}) must be a multiple of num_parents ({num_parents})")
+        self.defer_admissions = bool(defer_admissions)
+        self._deferred: _Admission | None = None
         self.counters = LoopCounters()
         self._seconds: dict[str, float] = defaultdict(float)
 
@@ -279,18 +309,60 @@ class UEDLoop:
         with self._timed("advantages"):
             self.ppo.advantages(batch)  # no gradient step on new levels (PLR⊥)
         with self._timed("score"):
-            scores = self.regret(batch, rollout_kind="new")
-        rows = self._scored_rows(scores)
-        scored = levels[rows]
-        keep = self._admissible(scored)
-        rows, scores = rows[keep], scores[keep]
-        before = self.buffer.counters["inserted"]
-        slots = self.buffer.insert_batch(scored[keep], scores["score"], self._extras(scores), kind="new",
-                                         observed=observed[rows])
+            ready = self.regret.submit(batch, rollout_kind="new")
         self.counters.new_cycles += 1
-        return {"teacher/new_levels": float(keep.numel()), "teacher/inserted": float((slots >= 0).sum()),
-                "teacher/unsolvable_rejected": float((~keep).sum()),
-                "level_buffer/newcomers_admitted": float(self.buffer.counters["inserted"] - before)}
+        metrics = self._admit_deferred()  # the previous cycle's levels go in first
+        return {**metrics, **self._admit_or_defer(_Admission("new", ready, levels, observed))}
+
+    def _admit_or_defer(self, admission: _Admission) -> dict[str, float]:
+        if not self.defer_admissions:
+            return self._admit(admission)
+        self._deferred = admission
+        return {}
+
+    def _admit_deferred(self) -> dict[str, float]:
+        """Admit the levels of the previous cycle (``defer_admissions``; nothing otherwise)."""
+        admission, self._deferred = self._deferred, None
+        return {} if admission is None else self._admit(admission)
+
+    def _admit(self, a: _Admission) -> dict[str, float]:
+        """Wait for ``a``'s scores and put its levels into the buffer."""
+        with self._timed("score"):
+            scores = a.scores.result() if isinstance(a.scores, Future) else a.scores
+        buf = self.buffer
+        rows = self._scored_rows(scores)  # env row (new, compete) or child index (replace)
+        keep = self._admissible(a.levels[rows])  # a rejected child leaves its parent in place
+        scored = rows.numel()
+        rows, scores = rows[keep], scores[keep]
+        if a.kind == "new":
+            before = buf.counters["inserted"]
+            slots = buf.insert_batch(a.levels[rows], scores["score"], self._extras(scores), kind="new",
+                                     observed=a.observed[rows])
+            return {"teacher/new_levels": float(scored), "teacher/inserted": float((slots >= 0).sum()),
+                    "teacher/unsolvable_rejected": float(scored - rows.numel()),
+                    "level_buffer/newcomers_admitted": float(buf.counters["inserted"] - before)}
+        before = buf.counters["inserted"] + buf.counters["replaced"]
+        if a.parents is not None:
+            placed = buf.replace_batch(a.parents[rows], a.levels[rows], scores["score"], self._extras(scores))
+        else:
+            placed = buf.insert_batch(a.levels[rows], scores["score"], self._extras(scores), kind="edit",
+                                      observed=a.observed[rows])
+        return {"teacher/children": float(scored), "teacher/children_placed": float((placed >= 0).sum()),
+                "teacher/unsolvable_rejected": float(scored - rows.numel()),
+                "level_buffer/children_admitted": float(buf.counters["inserted"] + buf.counters["replaced"] - before)}
+
+    def pending_state(self) -> dict | None:
+        """The levels scored but not yet admitted (``defer_admissions``), their scores waited
+        for: what a checkpoint keeps so that a resume admits them where the run would have."""
+        a = self._deferred
+        if a is None:
+            return None
+        scores = a.scores.result() if isinstance(a.scores, Future) else a.scores
+        return {"kind": a.kind, "scores": scores, "levels": a.levels, "observed": a.observed, "parents": a.parents}
+
+    def load_pending_state(self, state: dict | None) -> None:
+        self._deferred = None if state is None else _Admission(
+            state["kind"], state["scores"], state["levels"], state["observed"], state["parents"])
 
     def _replay_cycle(self) -> dict[str, float]:
         buf = self.buffer
@@ -314,6 +386,7 @@ class UEDLoop:
         metrics.update(self._episode_metrics(batch))
         with self._timed("score"):
             scores = pending.result()
+        metrics.update(self._admit_deferred())  # the previous cycle's levels go in first
         slots = buf.slots_of(scores["level_id"])
         keep = slots >= 0
         buf.update_batch(slots[keep], scores["score"][keep],
@@ -337,7 +410,6 @@ class UEDLoop:
             return {}
         k = parents.numel()
         reps = -(-self.num_envs // k)  # env slots per parent
-        before = buf.counters["inserted"] + buf.counters["replaced"]
         if buf.config.children == "replace":
             # one child per parent, each evaluated on `reps` env slots, then put in its parent's slot
             children = self.editor.mutate(buf.levels(parents))
@@ -353,20 +425,10 @@ class UEDLoop:
         with self._timed("advantages"):
             self.ppo.advantages(cbatch)
         with self._timed("score"):
-            cscores = self.regret(cbatch, rollout_kind="edit")
-        which = self._scored_rows(cscores)  # child index (replace) or env row (compete)
-        keep = self._admissible(children[which])  # a rejected child leaves its parent in place
-        scored_children = which.numel()
-        which, cscores = which[keep], cscores[keep]
-        if buf.config.children == "replace":
-            placed = buf.replace_batch(parents[which], children[which], cscores["score"], self._extras(cscores))
-        else:
-            placed = buf.insert_batch(children[which], cscores["score"], self._extras(cscores), kind="edit",
-                                      observed=observed[which])
+            ready = self.regret.submit(cbatch, rollout_kind="edit")
         self.counters.edit_cycles += 1
-        return {"teacher/children": float(scored_children), "teacher/children_placed": float((placed >= 0).sum()),
-                "teacher/unsolvable_rejected": float((~keep).sum()),
-                "level_buffer/children_admitted": float(buf.counters["inserted"] + buf.counters["replaced"] - before)}
+        return self._admit_or_defer(_Admission("edit", ready, children, observed,
+                                               parents if buf.config.children == "replace" else None))
 
     def _admissible(self, levels) -> torch.Tensor:
         """``bool[B]``: which of ``levels`` may enter the buffer (all, unless the buffer's

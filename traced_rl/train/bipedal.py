@@ -244,7 +244,8 @@ def build_bipedal_run(cfg: dict) -> BipedalRun:
                    regret=regret, rollout_length=c["rollout_length"], num_parents=lb["num_parents"],
                    return_key=("next", scaling.raw_key) if scaling is not None else ("next", "reward"),
                    solved_threshold=SOLVED_THRESHOLD, buffer_metrics=band_proportions,
-                   replay_draws=replay_draws(buffer), rollout=BipedalRollout(env, agent) if fused else None)
+                   replay_draws=replay_draws(buffer),
+                   defer_admissions=lb.get("defer_admissions", False), rollout=BipedalRollout(env, agent) if fused else None)
     return BipedalRun(dict(cfg), env, agent, ppo, generator, editor, buffer, regret, loop, scaling)
 
 

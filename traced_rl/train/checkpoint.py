@@ -49,6 +49,9 @@ def run_state(run: UEDRun) -> dict[str, Any]:
         "transition": run.transition.training_state() if run.transition is not None else None,
         "novelty": run.regret.novelty.training_state() if run.regret.novelty is not None else None,
         "teacher": run.loop.teacher.state_dict() if run.loop.teacher is not None else None,
+        # levels scored but not yet admitted (level_buffer.defer_admissions), after "transition":
+        # their scores are ready once the worker's queue is done
+        "pending_admission": run.loop.pending_state(),
         **run.extra_state(),
     }
 
@@ -74,6 +77,7 @@ def load_run_state(run: UEDRun, state: dict[str, Any]) -> None:
         run.regret.novelty.load_training_state(state["novelty"])
     if run.loop.teacher is not None:
         run.loop.teacher.load_state_dict(state["teacher"])
+    run.loop.load_pending_state(state.get("pending_admission"))  # checkpoints before issue 41 have none
     run.load_extra_state(state)
 
 

@@ -240,6 +240,7 @@ def build_maze_run(cfg: dict) -> MazeRun:
         teacher = _paired_teacher(cfg, env, seed + 6)
     loop = UEDLoop(env, agent.actor_step, ppo, algo=algo, generator=generator, editor=editor, buffer=buffer,
                    regret=regret, rollout_length=c["rollout_length"], num_parents=lb["num_parents"],
-                   replay_draws=replay_draws(buffer), teacher=teacher,
+                   replay_draws=replay_draws(buffer),
+                   defer_admissions=lb.get("defer_admissions", False), teacher=teacher,
                    rollout=MazeRollout(env, agent.actor_step) if c.get("fused", True) else None)
     return MazeRun(dict(cfg), env, agent, ppo, generator, editor, buffer, regret, loop)

@@ -340,6 +340,7 @@ COMMON_KEYS: dict[str, Any] = {
         "min_fill": Key(float, min=0, max=1, min_open=True),
         "num_parents": POSITIVE_INT,
         "replay_draws": Key(str, choices=("episode", "rollout"), null=_preset("reference episode, paper rollout")),
+        "defer_admissions": Key(bool),
     },
     "scores": {
         "value_score": Key(str, choices=tuple(SCORES)),
