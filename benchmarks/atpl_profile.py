@@ -35,12 +35,14 @@ import torch
 import yaml
 from omegaconf import OmegaConf
 
+import traced_rl
 from traced_rl.scoring.transition import TransitionTrainer
 from traced_rl.scoring.worker import ProcessWorker
 from traced_rl.train.checkpoint import load_run_state, read_checkpoint
 from traced_rl.train.launch import prepare
 
-CONFIGS = Path(__file__).resolve().parents[1] / "recipes" / "config"
+# the recipes' configs of the traced_rl that is imported (a checkout's "before", via PYTHONPATH)
+CONFIGS = Path(traced_rl.__file__).resolve().parents[1] / "recipes" / "config"
 
 
 def _resumed_config(run_dir: Path) -> tuple[dict, dict, int, object]:
@@ -174,7 +176,7 @@ class _Timed(TransitionTrainer):
         self.t["optimizer"] += t3 - t2
 
 
-def replay(path: Path, rounds: int, profile: bool) -> None:
+def replay(path: Path, rounds: int, profile: bool, fused: bool = False) -> None:
     rec = torch.load(path, weights_only=False)
     jobs, want = rec["jobs"], rec["scores"]
     episodes = sum(j.transitions.num_episodes for j in jobs)
@@ -184,6 +186,9 @@ def replay(path: Path, rounds: int, profile: bool) -> None:
     print("|---:|---:|---:|---:|---:|---:|---:|---|")
     for r in range(rounds):
         trainer = copy.deepcopy(rec["trainer"])
+        if fused:  # not the per-parameter loop's arithmetic: scores differ from the ulp on
+            for group in trainer.optimizer.param_groups:
+                group["fused"] = True
         trainer.__class__ = _Timed
         trainer.reset_timers()
         got = []
@@ -225,12 +230,13 @@ def main() -> None:
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--profile", action="store_true")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--fused", action="store_true", help="AdamW's fused CPU kernel (other rounding: a measurement)")
     args = parser.parse_args()
     if args.cmd == "resume":
         resume(args.run, args.algo, args.updates, args.warmup, args.record, args.set)
     else:
         torch.set_num_threads(args.threads)
-        replay(args.file, args.rounds, args.profile)
+        replay(args.file, args.rounds, args.profile, args.fused)
 
 
 if __name__ == "__main__":

@@ -103,31 +103,6 @@ def test_episode_mode_equals_the_reference_loop(kind):
     assert optimizer_steps(atpl) == {len(TRAINED)}
 
 
-def test_foreach_steps_are_the_per_parameter_loop_bit_for_bit(monkeypatch):
-    # issue 41: the trainer steps AdamW and clips with foreach kernels; the arithmetic must be
-    # the per-parameter loop's exactly (a state saved before it, foreach=None, loads foreach too)
-    torch.manual_seed(4)
-    model = ImageTransitionModel()
-    batches = [image_batch(seed) for seed in range(3)]
-    fast = TransitionPredictionLoss(copy.deepcopy(model), obs_key="obs", train_steps="episode")
-    assert all(g["foreach"] is True for g in fast.optimizer.param_groups)
-    fast_scores = [fast.episode_scores(b) for b in batches]
-    slow = TransitionPredictionLoss(copy.deepcopy(model), obs_key="obs", train_steps="episode")
-    for g in slow.optimizer.param_groups:
-        g["foreach"] = False
-    clip = torch.nn.utils.clip_grad_norm_
-    monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_", lambda p, m, foreach=None: clip(p, m, foreach=False))
-    slow_scores = [slow.episode_scores(b) for b in batches]
-    assert all(torch.equal(a, b) for a, b in zip(fast_scores, slow_scores, strict=True))
-    for p, q in zip(fast.model.parameters(), slow.model.parameters(), strict=True):
-        assert torch.equal(p, q)
-    old = slow.training_state()
-    for g in old["optimizer"]["param_groups"]:
-        g["foreach"] = None
-    fast.load_training_state(old)
-    assert all(g["foreach"] is True for g in fast.optimizer.param_groups)
-
-
 def test_episode_mode_trains_cut_episodes_in_segment_order_without_scoring_them():
     torch.manual_seed(1)
     model = VectorTransitionModel(3, 2)

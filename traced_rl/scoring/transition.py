@@ -267,9 +267,7 @@ class TransitionTrainer:
                  max_grad_norm: float | None, steps_per_batch: int, train_steps: str,
                  autocast_dtype: torch.dtype | None):
         self.model = model
-        # foreach: the per-parameter loop's arithmetic, bit for bit, in fewer dispatches per
-        # step (the reference schedule takes one step per episode; issue 41)
-        self.optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay, foreach=True)
+        self.optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
         self.loss, self.max_grad_norm, self.autocast_dtype = loss, max_grad_norm, autocast_dtype
         self.steps_per_batch, self.train_steps = steps_per_batch, train_steps
         self.last_train_loss: float | None = None
@@ -380,7 +378,7 @@ class TransitionTrainer:
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if self.max_grad_norm is not None and math.isfinite(self.max_grad_norm):
-            nn.utils.clip_grad_norm_(self.model.parameters(), self.max_grad_norm, foreach=True)
+            nn.utils.clip_grad_norm_(self.model.parameters(), self.max_grad_norm)
         self.optimizer.step()
 
     # ------------------------------------------------------------------ state
@@ -392,5 +390,3 @@ class TransitionTrainer:
     def load_training_state(self, state: dict) -> None:
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
-        for group in self.optimizer.param_groups:  # a state saved before issue 41 says foreach=None
-            group["foreach"] = True
