@@ -19,7 +19,7 @@ from traced_rl.train.schema import Key, Schema, flatten
 from .recipes import RECIPES, assert_fails_before_any_work, recipe_config, recipe_exit_here
 
 TOP = ("algo, preset, updates, seed, device, threads, resume, time_limit_minutes, precision, loss, optim, "
-       "level_buffer, scores, novelty, eval, logger, checkpoint, env, collector, agent, sfl, paired")
+       "level_buffer, scores, novelty, eval, logger, checkpoint, env, collector, agent, sfl, paired, add")
 COLLECTOR = "(the keys of collector are num_envs, rollout_length, fused)"
 SCHEMAS = {"traced_maze": MAZE_SCHEMA, "traced_bipedal": BIPEDAL_SCHEMA}
 
@@ -128,7 +128,7 @@ def test_the_help_page_of_a_small_schema():
         "algorithms (algo=):",
         f"  dr      {dr}",
         f"  traced  {traced}",
-        "  plr, accel, accel_atpl, traced_no_atpl, accel_cenie, sfl, paired: not in this recipe; no others here",
+        "  plr, accel, accel_atpl, traced_no_atpl, accel_cenie, sfl, paired, add: not in this recipe; no others here",
         "",
         "presets (preset=):",
         f"  paper   {PRESET_SUMMARIES['paper']}",
@@ -194,10 +194,10 @@ def test_help_lists_the_schemas_algorithms_presets_and_every_key_with_its_defaul
     allowed = schema.key("algo").choices
     for algo in allowed:  # one line each, as the loop's spec says it
         assert any(line.split(maxsplit=1) == [algo, ALGORITHMS[algo].summary] for line in lines), algo
-    expected = list(ALGORITHMS) if name == "traced_maze" else [a for a in ALGORITHMS if a not in ("sfl", "paired")]
+    expected = list(ALGORITHMS) if name == "traced_maze" else [a for a in ALGORITHMS if a not in ("sfl", "paired", "add")]
     assert list(allowed) == expected
     if name == "traced_bipedal":
-        assert "  sfl, paired: not in this recipe; sfl: maze only for now" in page
+        assert "  sfl, paired, add: not in this recipe; sfl: maze only for now" in page
     for preset in PRESETS:
         assert any(line.split(maxsplit=1) == [preset, PRESET_SUMMARIES[preset]] for line in lines), preset
     table = columns(page)

@@ -1,6 +1,6 @@
 # TRACED and its baselines on the maze: the paper's hyperparameters are the defaults.
 # python recipes/traced_maze.py algo=accel updates=200 seed=3
-algo: traced          # dr | plr | accel | accel_atpl | traced_no_atpl | traced | accel_cenie | sfl | paired
+algo: traced          # dr | plr | accel | accel_atpl | traced_no_atpl | traced | accel_cenie | sfl | paired | add
                       # (one line each: python recipes/traced_maze.py --help)
 preset: reference     # reference (the official code, which produced the paper's published numbers) |
                       # paper (the paper's text, Alg. 1): the level buffer's switches (docs/curriculum.md)
@@ -100,6 +100,19 @@ paired:               # PAIRED (algo=paired, docs/curriculum.md): the adversary 
   entropy_coef: 0.0   # DCD's adv_entropy_coef
   epochs: 5
   minibatches: 1      # of steps (the adversary is feed-forward)
+
+add:                  # ADD (algo=add, docs/curriculum.md): a pre-trained diffusion generator guided by a critic's regret
+  generator: null     # the generator file (python -m traced_rl.curriculum.add_teacher pretrain); algo=add needs one
+  guidance_weight: 5.0  # the regret gradient's weight ω (official maze config 5.0; 0: the pre-trained distribution)
+  alpha: 0.15         # the critic's regret: mean of the best alpha of returns minus the mean (official 0.15)
+  num_bins: 100       # the critic's return bins over [0, 1) (official 100)
+  sample_steps: 50    # DDIM steps per batch (official ddim50)
+  max_walls: 59       # the decoder keeps at most this many walls (official n_clutter - 1; capped by env.max_walls - 1)
+  critic_capacity: 1600  # (level, return distribution) rows the critic learns from (official 1600)
+  critic_batch: 128   # rows per critic step (official 128)
+  critic_iterations: 5  # critic steps per PPO update, once its rows are full (official 5)
+  critic_lr: 3.0e-4   # AdamW (official 3e-4)
+  critic_weight_decay: 0.05  # (official 0.05)
 
 eval:
   interval: 250       # PPO updates between evaluations; 0 = off

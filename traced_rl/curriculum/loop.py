@@ -13,6 +13,7 @@ Algorithms are configurations of the same cycle, not code paths:
 | ``accel_cenie`` | empty rooms | yes | yes | 0 | 0 | yes | no |
 | ``sfl`` | clutter + learnability pool | – | – | 0 | 0 | – | yes |
 | ``paired`` | a learned adversary | – | – | 0 | 0 | – | yes (and the antagonist) |
+| ``add`` | a regret-guided diffusion model | – | – | 0 | 0 | – | yes |
 
 With novelty, the scores carry each level's CENIE novelty (a
 :class:`~traced_rl.scoring.novelty.NoveltyScore` inside the :class:`RegretScore`) and the
@@ -78,7 +79,8 @@ class AlgorithmSpec:
     beta: float
     novelty: bool = False  # CENIE: levels also ranked by the novelty of the student's behaviour
     # buffer-less algorithms: where levels come from; "generator" (DR) or a teacher object:
-    # "learnability" (SFL's LearnabilityPool) or "adversary" (PAIRED's PairedTeacher)
+    # "learnability" (SFL's LearnabilityPool), "adversary" (PAIRED's PairedTeacher) or
+    # "diffusion" (ADD's ADDTeacher)
     teacher: str = "generator"
     summary: str = ""  # one line, the paper's name first: what the recipes' --help says of it
 
@@ -106,6 +108,9 @@ ALGORITHMS: dict[str, AlgorithmSpec] = {
     "paired": AlgorithmSpec("clutter", buffer=False, editor=False, alpha=0.0, beta=0.0, teacher="adversary",
                             summary="PAIRED: an adversary (paired.*) learns to build levels of high regret, "
                                     "student vs antagonist"),
+    "add": AlgorithmSpec("clutter", buffer=False, editor=False, alpha=0.0, beta=0.0, teacher="diffusion",
+                         summary="ADD: each batch from a pre-trained diffusion model, guided by a critic's "
+                                 "regret (add.*)"),
 }
 
 _FRESH_ID_BASE = 1 << 40  # ids of levels not (yet) in the buffer, far from the buffer's own

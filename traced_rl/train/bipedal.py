@@ -171,6 +171,7 @@ MAZE_ONLY = {
     "sfl": "sfl: maze only for now (BipedalWalker's success, return > 230, is rare for a young student and each "
            "episode is up to 2000 steps)",
     "paired": "paired: maze only (its adversary builds maze levels)",
+    "add": "add: maze only for now (its generator and level codec are the maze's)",
 }
 BIPEDAL_ALGORITHMS = tuple(a for a in ALGORITHMS if a not in MAZE_ONLY)
 

@@ -19,6 +19,8 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from traced_rl.agents import MazeAgent, MazeAgentConfig, make_maze_agent
 from traced_rl.agents.adversary import make_adversary_agent
 from traced_rl.agents.ppo import PPO, PPOConfig
+from traced_rl.curriculum.add import ReturnCritic
+from traced_rl.curriculum.add_teacher import ADDTeacher, file_digest, load_generator
 from traced_rl.curriculum.loop import UEDLoop
 from traced_rl.curriculum.paired import PairedTeacher
 from traced_rl.envs.maze import (
@@ -108,6 +110,20 @@ def _across_keys(cfg: dict) -> list[str]:
             eval_suite(cfg)
         except ValueError as err:
             problems.append(str(err))
+    a = cfg.get("add") or {}
+    if cfg.get("algo") == "add":  # the generator file is checked before any work (issue 40)
+        if a.get("generator") is None:
+            problems.append("add.generator: algo=add needs a pre-trained generator file (python -m "
+                            "traced_rl.curriculum.add_teacher pretrain --out <file>; docs/curriculum.md, ADD)")
+        else:
+            try:
+                load_generator(a["generator"], domain="maze", size=e["size"])
+            except (FileNotFoundError, ValueError) as err:
+                problems.append(f"add.generator={a['generator']}: {err}")
+        if isinstance(a.get("critic_batch"), int) and isinstance(a.get("critic_capacity"), int) \
+                and a["critic_batch"] > a["critic_capacity"]:
+            problems.append(f"add.critic_batch={a['critic_batch']}: must be <= add.critic_capacity "
+                            f"({a['critic_capacity']})")
     if loss["minibatches"] > c["num_envs"]:
         problems.append(f"loss.minibatches={loss['minibatches']}: must be <= collector.num_envs ({c['num_envs']}): "
                         "the maze student's minibatches are whole rows (one env's rollout)")
@@ -136,6 +152,11 @@ MAZE_SCHEMA = Schema("maze", merge_keys(COMMON_KEYS, {
             "share": UNIT, "chunk": POSITIVE_INT},
     "paired": {"n_clutter": COUNT, "z_dim": COUNT, "lr": Key(float, min=0, min_open=True),
                "entropy_coef": Key(float, min=0), "epochs": POSITIVE_INT, "minibatches": POSITIVE_INT},
+    "add": {"generator": Key(str, null="none: algo=add refuses to start without one"),
+            "guidance_weight": Key(float, min=0), "alpha": Key(float, min=0, max=1, min_open=True),
+            "num_bins": POSITIVE_INT, "sample_steps": POSITIVE_INT, "max_walls": POSITIVE_INT,
+            "critic_capacity": POSITIVE_INT, "critic_batch": POSITIVE_INT, "critic_iterations": POSITIVE_INT,
+            "critic_lr": Key(float, min=0, min_open=True), "critic_weight_decay": Key(float, min=0)},
 }), cross=(_across_keys,))
 
 
@@ -201,6 +222,19 @@ def _paired_teacher(cfg: dict, env, seed: int) -> PairedTeacher:
     return PairedTeacher(adv_env, adversary, adv_ppo, antagonist_rollout, ant_ppo, antagonist.operator)
 
 
+def _add_teacher(cfg: dict, seed: int) -> ADDTeacher:
+    """ADD's teacher: the generator file of ``add.generator`` (checked by the schema), a fresh
+    critic (its init from the global torch RNG) and the official maze settings (``add.*``)."""
+    a = cfg["add"]
+    diffusion = load_generator(a["generator"], domain="maze", size=cfg["env"]["size"], sample_steps=a["sample_steps"])
+    critic = ReturnCritic(diffusion.shape[0], num_bins=a["num_bins"])
+    return ADDTeacher(diffusion, critic, guidance_weight=a["guidance_weight"], alpha=a["alpha"],
+                      max_walls=min(a["max_walls"], cfg["env"]["max_walls"] - 1), critic_capacity=a["critic_capacity"],
+                      critic_batch=a["critic_batch"], critic_iterations=a["critic_iterations"],
+                      critic_lr=a["critic_lr"], critic_weight_decay=a["critic_weight_decay"],
+                      generator_digest=file_digest(a["generator"]), seed=seed)
+
+
 def build_maze_run(cfg: dict) -> MazeRun:
     """Everything a maze run needs, from the recipe config (``dict`` or ``DictConfig``).
 
@@ -238,6 +272,8 @@ def build_maze_run(cfg: dict) -> MazeRun:
         teacher = make_pool(cfg, spec, generator, _learnability_evaluator(cfg, agent), seed + 5)
     elif spec.teacher == "adversary":
         teacher = _paired_teacher(cfg, env, seed + 6)
+    elif spec.teacher == "diffusion":
+        teacher = _add_teacher(cfg, seed + 7)
     loop = UEDLoop(env, agent.actor_step, ppo, algo=algo, generator=generator, editor=editor, buffer=buffer,
                    regret=regret, rollout_length=c["rollout_length"], num_parents=lb["num_parents"],
                    replay_draws=replay_draws(buffer),

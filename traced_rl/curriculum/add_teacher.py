@@ -1,0 +1,300 @@
+"""ADD as a :class:`~traced_rl.curriculum.learnability.Teacher`: the pre-trained generator, its
+file, its pre-training, and the teacher that guides it by the critic's regret.
+
+* :func:`pretrain_generator`: the diffusion model fitted to DR levels (the official code
+  pre-trains on 10 M random mazes; we fit a small model on the CPU, see docs/curriculum.md).
+* :func:`save_generator` / :func:`load_generator`: one ``.pt`` file with the model's shape,
+  sizes and weights; loading refuses a file of another domain, maze size or format, naming
+  the file and what was expected.
+* :class:`ADDTeacher`: every batch freshly sampled from the generator, guided by
+  ``guidance_weight`` x the gradient of the critic's CVaR regret; after the student's update,
+  the batch's episodic returns (two-hot over ``num_bins``) train the critic on the raw
+  samples, as the official loop does (docs/curriculum.md, "ADD").
+
+    python -m traced_rl.curriculum.add_teacher pretrain --out generators/maze15.pt --steps 6000
+    python -m traced_rl.curriculum.add_teacher inspect generators/maze15.pt --samples 1000
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+
+from traced_rl.curriculum.add import (
+    CriticTrainer,
+    RegretGuidance,
+    ReturnCritic,
+    sample_levels,
+    two_hot_returns,
+)
+from traced_rl.curriculum.diffusion import Denoiser, LevelDiffusion, NoiseSchedule
+from traced_rl.curriculum.level_codec import NUM_CHANNELS as CHANNELS
+from traced_rl.curriculum.level_codec import encode_levels
+from traced_rl.envs.maze.generators import ClutterGenerator
+from traced_rl.scoring.episodes import find_episodes
+
+__all__ = ["GENERATOR_FORMAT", "pretrain_generator", "save_generator", "load_generator", "file_digest",
+           "ADDTeacher", "level_statistics"]
+
+GENERATOR_FORMAT = "traced_rl/add-generator/1"
+
+
+# ---------------------------------------------------------------------------- the generator file
+def save_generator(path: str | Path, diffusion: LevelDiffusion, *, domain: str, size: int,
+                   info: dict[str, Any] | None = None) -> Path:
+    """Write ``diffusion`` (its denoiser's sizes and weights) for levels of ``domain`` and
+    maze ``size`` (the outer size, border included) to ``path``."""
+    d = diffusion.denoiser
+    if not isinstance(d, Denoiser):
+        raise TypeError(f"save_generator stores a Denoiser, got {type(d).__name__}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    obj = {"format": GENERATOR_FORMAT, "domain": domain, "size": int(size), "shape": list(diffusion.shape),
+           "denoiser": {"hidden": d.inp.out_channels, "depth": len(d.body) + 2, "time_dim": d.time_dim},
+           "schedule_steps": diffusion.schedule.steps, "sample_steps": diffusion.sample_steps,
+           "state": d.state_dict(), "info": dict(info or {})}
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    tmp.replace(path)
+    return path
+
+
+def file_digest(path: str | Path) -> str:
+    """SHA-256 of a file (a run's checkpoint records its generator's)."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def load_generator(path: str | Path, *, domain: str, size: int, sample_steps: int | None = None) -> LevelDiffusion:
+    """The :class:`LevelDiffusion` stored at ``path``; refuses a missing or unreadable file, or
+    one of another format, domain or maze size, naming the file and what was expected."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"ADD generator {path}: no such file (make one with `python -m "
+                                f"traced_rl.curriculum.add_teacher pretrain --size {size} --out {path}`)")
+    try:
+        obj = torch.load(path, weights_only=False, map_location="cpu")
+    except Exception as err:  # torch raises unpickling, zip and EOF errors of many types
+        raise ValueError(f"ADD generator {path} is truncated or not a torch file ({type(err).__name__}: {err})") from err
+    if not isinstance(obj, dict) or obj.get("format") != GENERATOR_FORMAT:
+        got = obj.get("format") if isinstance(obj, dict) else type(obj).__name__
+        raise ValueError(f"ADD generator {path}: format {got!r}, expected {GENERATOR_FORMAT!r} (a file written by "
+                         f"save_generator)")
+    expected = (domain, int(size), [CHANNELS, size - 2, size - 2])
+    got = (obj["domain"], obj["size"], list(obj["shape"]))
+    if got != expected:
+        raise ValueError(f"ADD generator {path} is for domain {got[0]!r}, size {got[1]} (samples {got[2]}); this run "
+                         f"needs domain {expected[0]!r}, size {expected[1]} (samples {expected[2]})")
+    den = Denoiser(CHANNELS, **obj["denoiser"])
+    den.load_state_dict(obj["state"])
+    den.requires_grad_(False)
+    return LevelDiffusion(tuple(obj["shape"]), NoiseSchedule(obj["schedule_steps"]), den,
+                          sample_steps=sample_steps or obj["sample_steps"])
+
+
+# ---------------------------------------------------------------------------- pre-training
+def pretrain_generator(size: int = 15, *, max_walls: int = 60, steps: int = 6000, batch_size: int = 128,
+                       lr: float = 1e-3, hidden: int = 64, depth: int = 4, seed: int = 0,
+                       progress=None) -> tuple[LevelDiffusion, dict[str, Any]]:
+    """A :class:`LevelDiffusion` fitted to DR levels (``ClutterGenerator(size, max_walls)``,
+    a fresh batch every step), AdamW with a cosine-decayed ``lr``.
+
+    Returns the model and what was done (steps, seconds, the last losses);
+    ``progress(step, steps, loss)`` is called every 100 steps.
+    """
+    torch.manual_seed(seed)
+    gen = ClutterGenerator(size, max_walls=max_walls, seed=seed + 1)
+    diffusion = LevelDiffusion((CHANNELS, size - 2, size - 2), denoiser=Denoiser(CHANNELS, hidden=hidden, depth=depth))
+    opt = torch.optim.AdamW(diffusion.parameters(), lr=lr, weight_decay=0.0)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
+    g = torch.Generator().manual_seed(seed + 2)
+    losses: list[float] = []
+    start = time.perf_counter()
+    for step in range(1, steps + 1):
+        loss = diffusion.loss(encode_levels(gen.sample(batch_size)), generator=g)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        losses.append(float(loss.detach()))
+        if progress is not None and (step % 100 == 0 or step == steps):
+            progress(step, steps, sum(losses[-100:]) / len(losses[-100:]))
+    info = {"steps": steps, "batch_size": batch_size, "lr": lr, "max_walls": max_walls, "seed": seed,
+            "seconds": time.perf_counter() - start, "final_loss": sum(losses[-100:]) / len(losses[-100:]),
+            "threads": torch.get_num_threads()}
+    return diffusion, info
+
+
+def level_statistics(levels) -> dict[str, torch.Tensor]:
+    """Per level of a ``MazeLevel[B]``: ``walls`` (interior wall cells), ``solvable`` (the goal
+    reachable) and ``path`` (BFS moves from agent to goal, -1 if unreachable)."""
+    m = levels.metrics()
+    return {"walls": m["num_blocks"], "solvable": m["solvable"],
+            "path": torch.where(m["solvable"], m["shortest_path_length"], -1)}
+
+
+# ---------------------------------------------------------------------------- the teacher
+class ADDTeacher:
+    """ADD's levels: a fresh regret-guided sample for every batch, no level buffer.
+
+    Args:
+        diffusion: the pre-trained generator (:func:`load_generator`); frozen.
+        critic: the environment critic (:class:`~traced_rl.curriculum.add.ReturnCritic`).
+        guidance_weight: ω (5.0 official for the maze); 0 samples the pre-trained distribution.
+        alpha: the CVaR tail of the regret (0.15 official).
+        max_walls: the decoder's wall cap (the official code keeps ``n_clutter - 1`` = 59).
+        return_key: the reward summed into episodic returns (maze returns lie in ``[0, 1]``).
+        critic_capacity, critic_batch, critic_iterations, critic_lr, critic_weight_decay:
+            :class:`~traced_rl.curriculum.add.CriticTrainer`'s (1600, 128, 5, 3e-4, 0.05 official).
+        generator_digest: the generator file's SHA-256, kept in the state so that a resume
+            with another file is refused.
+        seed: the teacher's own generator (sampling noise, the critic's noise and draws).
+    """
+
+    def __init__(self, diffusion: LevelDiffusion, critic: ReturnCritic, *, guidance_weight: float = 5.0,
+                 alpha: float = 0.15, max_walls: int | None = 59, return_key: NestedKey = ("next", "reward"),
+                 critic_capacity: int = 1600, critic_batch: int = 128, critic_iterations: int = 5,
+                 critic_lr: float = 3e-4, critic_weight_decay: float = 0.05, generator_digest: str | None = None,
+                 seed: int = 0):
+        if guidance_weight < 0:
+            raise ValueError(f"guidance_weight must be >= 0, got {guidance_weight}")
+        self.diffusion, self.critic = diffusion, critic
+        self.trainer = CriticTrainer(critic, diffusion, capacity=critic_capacity, batch_size=critic_batch,
+                                     iterations=critic_iterations, lr=critic_lr, weight_decay=critic_weight_decay)
+        self.guidance = RegretGuidance(critic, alpha)
+        self.guidance_weight, self.max_walls, self.return_key = float(guidance_weight), max_walls, return_key
+        self.generator_digest = generator_digest
+        self.rng = torch.Generator().manual_seed(int(seed))
+        self._x0: torch.Tensor | None = None  # the raw samples of the proposed batch
+        self.counts = {"proposed": 0, "repaired": 0}
+
+    def propose(self, n: int, updates: int) -> tuple[Any, dict[str, float]]:
+        levels, repaired, x0 = sample_levels(self.diffusion, n, generator=self.rng, guidance=self.guidance,
+                                             weight=self.guidance_weight, max_walls=self.max_walls)
+        self._x0 = x0
+        self.counts["proposed"] += n
+        self.counts["repaired"] += int(repaired.sum())
+        with torch.no_grad():
+            regret = self.guidance.regret(x0, torch.zeros(n, dtype=torch.int64))
+        return levels, {"teacher/add_repaired": float(repaired.float().mean()),
+                        "teacher/add_predicted_regret": float(regret.mean())}
+
+    def observe(self, levels, batch: TensorDictBase, updates: int) -> dict[str, float]:
+        """Train the critic on the batch's episodic returns (row ``i`` played ``levels[i]``);
+        a level without a complete episode has no target and is left out."""
+        if self._x0 is None or self._x0.shape[0] != batch.shape[0]:
+            raise RuntimeError("ADDTeacher.observe needs the batch of its last propose()")
+        ep = find_episodes(batch)
+        returns = ep.sum(batch[self.return_key].squeeze(-1))
+        done = ep.complete
+        rows, ret = ep.row[done], returns[done]
+        n = batch.shape[0]
+        count = torch.bincount(rows, minlength=n)
+        width = max(int(count.max()) if rows.numel() else 0, 1)
+        # each complete episode's place in its row: episodes are in segment order (row by row)
+        slot = torch.arange(rows.numel()) - (torch.cumsum(count, 0) - count)[rows]
+        padded = torch.zeros(n, width)
+        mask = torch.zeros(n, width, dtype=torch.bool)
+        padded[rows, slot], mask[rows, slot] = ret.float(), True
+        have = count > 0
+        metrics = {"teacher/add_levels_with_returns": float(have.sum())}
+        if bool(have.any()):
+            self.trainer.add(self._x0[have], two_hot_returns(padded[have], mask[have], self.critic.num_bins))
+        loss = self.trainer.update(self.rng)
+        metrics["teacher/add_critic_rows"] = float(self.trainer.rows)
+        if loss is not None:
+            metrics["teacher/add_critic_loss"] = loss
+        return metrics
+
+    def state_dict(self) -> dict[str, Any]:
+        t = self.trainer
+        return {"critic": self.critic.state_dict(), "optimizer": t.optimizer.state_dict(),
+                "levels": t.levels, "targets": t.targets, "rows": t.rows, "next": t.next,
+                "rng": self.rng.get_state(), "x0": self._x0, "counts": dict(self.counts),
+                "generator_digest": self.generator_digest}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        saved = state.get("generator_digest")
+        if saved is not None and self.generator_digest is not None and saved != self.generator_digest:
+            raise ValueError(f"this run was trained with an ADD generator of SHA-256 {saved[:12]}..., the file given "
+                             f"now has {self.generator_digest[:12]}...: resume with the run's own generator file")
+        t = self.trainer
+        self.critic.load_state_dict(state["critic"])
+        t.optimizer.load_state_dict(state["optimizer"])
+        t.levels, t.targets, t.rows, t.next = state["levels"], state["targets"], state["rows"], state["next"]
+        self.rng.set_state(state["rng"])
+        self._x0 = state["x0"]
+        self.counts = dict(state["counts"])
+
+
+# ---------------------------------------------------------------------------- command line
+def _pretrain(args: argparse.Namespace) -> None:
+    torch.set_num_threads(args.threads)
+    print(f"pre-training the ADD generator: maze size {args.size}, DR levels (max_walls {args.max_walls}), "
+          f"{args.steps} steps x {args.batch} levels, denoiser {args.hidden} channels x {args.depth} layers, "
+          f"{args.threads} thread(s)", flush=True)
+
+    def progress(step: int, steps: int, loss: float) -> None:
+        print(f"step {step}/{steps}: loss {loss:.4f}", flush=True)
+
+    diffusion, info = pretrain_generator(args.size, max_walls=args.max_walls, steps=args.steps,
+                                         batch_size=args.batch, lr=args.lr, hidden=args.hidden, depth=args.depth,
+                                         seed=args.seed, progress=progress)
+    path = save_generator(args.out, diffusion, domain="maze", size=args.size, info=info)
+    print(f"wrote {path} ({path.stat().st_size / 1024:.0f} KiB) after {info['seconds'] / 60:.1f} min", flush=True)
+
+
+def _inspect(args: argparse.Namespace) -> None:
+    obj = torch.load(args.file, weights_only=False, map_location="cpu")
+    diffusion = load_generator(args.file, domain=obj.get("domain", "maze"), size=obj.get("size", 15))
+    size = obj["size"]
+    g = torch.Generator().manual_seed(args.seed)
+    levels, repaired, _ = sample_levels(diffusion, args.samples, generator=g, max_walls=59)
+    dr = ClutterGenerator(size, max_walls=obj["info"].get("max_walls", 60), seed=args.seed).sample(args.samples)
+    print(f"{args.file}: {obj['info']}")
+    print(f"| levels ({args.samples}) | repaired | solvable | walls mean (p10-p90) | path mean, solvable (p10-p90) |")
+    print("|---|---:|---:|---|---|")
+    for name, lv, rep in (("generator", levels, repaired), ("DR", dr, None)):
+        s = level_statistics(lv)
+        w, p = s["walls"].float(), s["path"][s["solvable"]].float()
+        q = lambda x: f"{x.mean():.1f} ({x.quantile(0.1):.0f}-{x.quantile(0.9):.0f})" if x.numel() else "-"  # noqa: E731
+        print(f"| {name} | {'-' if rep is None else f'{rep.float().mean():.3f}'} | "
+              f"{s['solvable'].float().mean():.3f} | {q(w)} | {q(p)} |")
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m traced_rl.curriculum.add_teacher", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="cmd", required=True)
+    p = sub.add_parser("pretrain", help="fit the generator to DR levels and write it")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--size", type=int, default=15)
+    p.add_argument("--max-walls", type=int, default=60)
+    p.add_argument("--steps", type=int, default=6000)
+    p.add_argument("--batch", type=int, default=128)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--hidden", type=int, default=64)
+    p.add_argument("--depth", type=int, default=4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2)
+    i = sub.add_parser("inspect", help="validity, walls and shortest paths of a generator's samples vs DR's")
+    i.add_argument("file", type=Path)
+    i.add_argument("--samples", type=int, default=1000)
+    i.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    try:
+        (_pretrain if args.cmd == "pretrain" else _inspect)(args)
+    except (FileNotFoundError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        raise SystemExit(2) from err
+
+
+if __name__ == "__main__":
+    main()
