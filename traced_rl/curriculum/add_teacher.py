@@ -176,7 +176,9 @@ class ADDTeacher:
         self.counts = {"proposed": 0, "repaired": 0}
 
     def propose(self, n: int, updates: int) -> tuple[Any, dict[str, float]]:
-        levels, repaired, x0 = sample_levels(self.diffusion, n, generator=self.rng, guidance=self.guidance,
+        # weight 0: no critic gradient to compute (the unguided sampler, bit for bit)
+        guidance = self.guidance if self.guidance_weight else None
+        levels, repaired, x0 = sample_levels(self.diffusion, n, generator=self.rng, guidance=guidance,
                                              weight=self.guidance_weight, max_walls=self.max_walls)
         self._x0 = x0
         self.counts["proposed"] += n
