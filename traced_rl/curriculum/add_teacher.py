@@ -72,13 +72,11 @@ def file_digest(path: str | Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def load_generator(path: str | Path, *, domain: str, size: int, sample_steps: int | None = None) -> LevelDiffusion:
-    """The :class:`LevelDiffusion` stored at ``path``; refuses a missing or unreadable file, or
-    one of another format, domain or maze size, naming the file and what was expected."""
-    path = Path(path)
+def _read_generator(path: Path, size_hint: int = 15) -> dict[str, Any]:
+    """The stored dict of a generator file; refuses a missing, unreadable or foreign file by name."""
     if not path.is_file():
         raise FileNotFoundError(f"ADD generator {path}: no such file (make one with `python -m "
-                                f"traced_rl.curriculum.add_teacher pretrain --size {size} --out {path}`)")
+                                f"traced_rl.curriculum.add_teacher pretrain --size {size_hint} --out {path}`)")
     try:
         obj = torch.load(path, weights_only=False, map_location="cpu")
     except Exception as err:  # torch raises unpickling, zip and EOF errors of many types
@@ -87,6 +85,14 @@ def load_generator(path: str | Path, *, domain: str, size: int, sample_steps: in
         got = obj.get("format") if isinstance(obj, dict) else type(obj).__name__
         raise ValueError(f"ADD generator {path}: format {got!r}, expected {GENERATOR_FORMAT!r} (a file written by "
                          f"save_generator)")
+    return obj
+
+
+def load_generator(path: str | Path, *, domain: str, size: int, sample_steps: int | None = None) -> LevelDiffusion:
+    """The :class:`LevelDiffusion` stored at ``path``; refuses a missing or unreadable file, or
+    one of another format, domain or maze size, naming the file and what was expected."""
+    path = Path(path)
+    obj = _read_generator(path, size)
     expected = (domain, int(size), [CHANNELS, size - 2, size - 2])
     got = (obj["domain"], obj["size"], list(obj["shape"]))
     if got != expected:
@@ -254,8 +260,8 @@ def _pretrain(args: argparse.Namespace) -> None:
 
 
 def _inspect(args: argparse.Namespace) -> None:
-    obj = torch.load(args.file, weights_only=False, map_location="cpu")
-    diffusion = load_generator(args.file, domain=obj.get("domain", "maze"), size=obj.get("size", 15))
+    obj = _read_generator(args.file)
+    diffusion = load_generator(args.file, domain=obj["domain"], size=obj["size"])
     size = obj["size"]
     g = torch.Generator().manual_seed(args.seed)
     levels, repaired, _ = sample_levels(diffusion, args.samples, generator=g, max_walls=59)
