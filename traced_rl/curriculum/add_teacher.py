@@ -179,7 +179,6 @@ class ADDTeacher:
         self.generator_digest = generator_digest
         self.rng = torch.Generator().manual_seed(int(seed))
         self._x0: torch.Tensor | None = None  # the raw samples of the proposed batch
-        self.counts = {"proposed": 0, "repaired": 0}
 
     def propose(self, n: int, updates: int) -> tuple[Any, dict[str, float]]:
         # weight 0: no critic gradient to compute (the unguided sampler, bit for bit)
@@ -187,8 +186,6 @@ class ADDTeacher:
         levels, repaired, x0 = sample_levels(self.diffusion, n, generator=self.rng, guidance=guidance,
                                              weight=self.guidance_weight, max_walls=self.max_walls)
         self._x0 = x0
-        self.counts["proposed"] += n
-        self.counts["repaired"] += int(repaired.sum())
         with torch.no_grad():
             regret = self.guidance.regret(x0, torch.zeros(n, dtype=torch.int64))
         return levels, {"teacher/add_repaired": float(repaired.float().mean()),
@@ -225,7 +222,7 @@ class ADDTeacher:
         t = self.trainer
         return {"critic": self.critic.state_dict(), "optimizer": t.optimizer.state_dict(),
                 "levels": t.levels, "targets": t.targets, "rows": t.rows, "next": t.next,
-                "rng": self.rng.get_state(), "x0": self._x0, "counts": dict(self.counts),
+                "rng": self.rng.get_state(), "x0": self._x0,
                 "generator_digest": self.generator_digest}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -239,7 +236,6 @@ class ADDTeacher:
         t.levels, t.targets, t.rows, t.next = state["levels"], state["targets"], state["rows"], state["next"]
         self.rng.set_state(state["rng"])
         self._x0 = state["x0"]
-        self.counts = dict(state["counts"])
 
 
 # ---------------------------------------------------------------------------- command line

@@ -134,6 +134,12 @@ class _Admission:
     observed: torch.Tensor | None
     parents: torch.Tensor | None = None
 
+    def result(self) -> TensorDictBase:
+        """The scores, waited for once."""
+        if isinstance(self.scores, Future):
+            self.scores = self.scores.result()
+        return self.scores
+
 
 @dataclass
 class LoopCounters:
@@ -333,7 +339,7 @@ class UEDLoop:
     def _admit(self, a: _Admission) -> dict[str, float]:
         """Wait for ``a``'s scores and put its levels into the buffer."""
         with self._timed("score"):
-            scores = a.scores.result() if isinstance(a.scores, Future) else a.scores
+            scores = a.result()
         buf = self.buffer
         rows = self._scored_rows(scores)  # env row (new, compete) or child index (replace)
         keep = self._admissible(a.levels[rows])  # a rejected child leaves its parent in place
@@ -362,8 +368,7 @@ class UEDLoop:
         a = self._deferred
         if a is None:
             return None
-        scores = a.scores.result() if isinstance(a.scores, Future) else a.scores
-        return {"kind": a.kind, "scores": scores, "levels": a.levels, "observed": a.observed, "parents": a.parents}
+        return {"kind": a.kind, "scores": a.result(), "levels": a.levels, "observed": a.observed, "parents": a.parents}
 
     def load_pending_state(self, state: dict | None) -> None:
         self._deferred = None if state is None else _Admission(
