@@ -13,7 +13,9 @@ was given (in order) and the scores it returned, for ``replay``.
 ``replay``: runs a recorded file's jobs inline, in order, on a copy of the recorded trainer,
 ``--rounds`` times, and prints the time per job and per episode (forward, backward, gradient
 clipping, optimizer step), and whether its scores equal the recorded ones (bit for bit, or
-the largest difference). ``--profile`` adds ``torch.profiler``'s top operators.
+the largest difference). ``--profile`` adds ``torch.profiler``'s top operators; ``--fused``
+(AdamW's fused kernel) and ``--compile`` (inductor on the encoder, decoder and AdamW step)
+measure kernels with other rounding.
 
     python benchmarks/atpl_profile.py resume --run results/maze/traced_seed0 --updates 12
     python benchmarks/atpl_profile.py resume --run results/maze/traced_seed0 --set level_buffer.defer_admissions=true
@@ -176,7 +178,19 @@ class _Timed(TransitionTrainer):
         self.t["optimizer"] += t3 - t2
 
 
-def replay(path: Path, rounds: int, profile: bool, fused: bool = False) -> None:
+def _compile(trainer: TransitionTrainer) -> None:
+    """Inductor (``torch.compile``) on the model's encoder and decoder and on the AdamW step;
+    the LSTM stays eager (no inductor lowering for it). Every input shape is bucketed
+    (traced_rl.shapes), so each bucket compiles once: round 0 pays the compiles."""
+    torch._dynamo.config.cache_size_limit = 256  # one graph per bucketed shape
+    m = trainer.model
+    for name in ("encoder", "decoder"):
+        if hasattr(m, name):
+            setattr(m, name, torch.compile(getattr(m, name), dynamic=False))
+    trainer.optimizer.step = torch.compile(trainer.optimizer.step, dynamic=False)
+
+
+def replay(path: Path, rounds: int, profile: bool, fused: bool = False, compiled: bool = False) -> None:
     rec = torch.load(path, weights_only=False)
     jobs, want = rec["jobs"], rec["scores"]
     episodes = sum(j.transitions.num_episodes for j in jobs)
@@ -190,6 +204,8 @@ def replay(path: Path, rounds: int, profile: bool, fused: bool = False) -> None:
             for group in trainer.optimizer.param_groups:
                 group["fused"] = True
         trainer.__class__ = _Timed
+        if compiled:  # other kernels, other rounding: a measurement, as --fused
+            _compile(trainer)
         trainer.reset_timers()
         got = []
         start = time.perf_counter()
@@ -231,12 +247,14 @@ def main() -> None:
     p.add_argument("--profile", action="store_true")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--fused", action="store_true", help="AdamW's fused CPU kernel (other rounding: a measurement)")
+    p.add_argument("--compile", action="store_true",
+                   help="torch.compile the encoder, decoder and AdamW step (other rounding: a measurement)")
     args = parser.parse_args()
     if args.cmd == "resume":
         resume(args.run, args.algo, args.updates, args.warmup, args.record, args.set)
     else:
         torch.set_num_threads(args.threads)
-        replay(args.file, args.rounds, args.profile, args.fused)
+        replay(args.file, args.rounds, args.profile, args.fused, args.compile)
 
 
 if __name__ == "__main__":

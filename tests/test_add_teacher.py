@@ -13,11 +13,13 @@ from tensordict import TensorDict
 from traced_rl.curriculum.add import ReturnCritic, sample_levels, two_hot_returns
 from traced_rl.curriculum.add_teacher import (
     ADDTeacher,
+    distinct_levels,
     file_digest,
     level_statistics,
     load_generator,
     pretrain_generator,
     save_generator,
+    total_variation,
 )
 from traced_rl.curriculum.diffusion import Denoiser, LevelDiffusion, NoiseSchedule
 from traced_rl.curriculum.level_codec import NUM_CHANNELS
@@ -96,6 +98,18 @@ def test_level_statistics_by_hand():
     assert s["walls"].tolist() == [2] and s["solvable"].tolist() == [True] and s["path"].tolist() == [7]
     s = level_statistics(torch.stack([walled]))
     assert s["walls"].tolist() == [1] and s["solvable"].tolist() == [False] and s["path"].tolist() == [-1]
+
+
+def test_distinct_levels_and_total_variation_by_hand():
+    a = MazeLevel.from_text("#####\n#A.G#\n#####\n")
+    b = MazeLevel.from_text("#####\n#G.A#\n#####\n")  # the same cells, agent and goal swapped
+    turned = MazeLevel.from_text("#####\n#A.G#\n#####\n", agent_dir=1)
+    assert distinct_levels(torch.stack([a, a, a])) == 1
+    assert distinct_levels(torch.stack([a, b, a, turned])) == 3
+    # {0, 0, 1, 2} against {0, 2, 2, 2}: |1/2 - 1/4| + |1/4 - 0| + |1/4 - 3/4|, halved
+    assert total_variation(torch.tensor([0, 0, 1, 2]), torch.tensor([0, 2, 2, 2])) == pytest.approx(0.5)
+    assert total_variation(torch.tensor([3, 1]), torch.tensor([1, 3])) == 0.0
+    assert total_variation(torch.tensor([0, 0]), torch.tensor([5])) == 1.0
 
 
 # ---------------------------------------------------------------------------- the teacher

@@ -42,7 +42,7 @@ from traced_rl.envs.maze.generators import ClutterGenerator
 from traced_rl.scoring.episodes import find_episodes
 
 __all__ = ["GENERATOR_FORMAT", "pretrain_generator", "save_generator", "load_generator", "file_digest",
-           "ADDTeacher", "level_statistics"]
+           "ADDTeacher", "level_statistics", "distinct_levels", "total_variation"]
 
 GENERATOR_FORMAT = "traced_rl/add-generator/1"
 
@@ -144,6 +144,21 @@ def level_statistics(levels) -> dict[str, torch.Tensor]:
     m = levels.metrics()
     return {"walls": m["num_blocks"], "solvable": m["solvable"],
             "path": torch.where(m["solvable"], m["shortest_path_length"], -1)}
+
+
+def distinct_levels(levels) -> int:
+    """How many different levels a ``MazeLevel[B]`` holds (walls, agent, its direction, goal)."""
+    key = torch.cat([levels.walls.flatten(1).long(), levels.agent_pos, levels.agent_dir[:, None], levels.goal_pos], 1)
+    return int(torch.unique(key, dim=0).shape[0])
+
+
+def total_variation(a: torch.Tensor, b: torch.Tensor) -> float:
+    """Total-variation distance between the empirical distributions of two ``int64[N]`` samples
+    (0: the same histogram, 1: disjoint supports)."""
+    n = int(max(a.max(), b.max())) + 1 if a.numel() and b.numel() else 1
+    pa = torch.bincount(a, minlength=n).double() / max(a.numel(), 1)
+    pb = torch.bincount(b, minlength=n).double() / max(b.numel(), 1)
+    return float((pa - pb).abs().sum() / 2)
 
 
 # ---------------------------------------------------------------------------- the teacher
@@ -256,21 +271,32 @@ def _pretrain(args: argparse.Namespace) -> None:
 
 
 def _inspect(args: argparse.Namespace) -> None:
+    torch.set_num_threads(args.threads)
     obj = _read_generator(args.file)
     diffusion = load_generator(args.file, domain=obj["domain"], size=obj["size"])
     size = obj["size"]
     g = torch.Generator().manual_seed(args.seed)
+    start = time.perf_counter()
     levels, repaired, _ = sample_levels(diffusion, args.samples, generator=g, max_walls=59)
-    dr = ClutterGenerator(size, max_walls=obj["info"].get("max_walls", 60), seed=args.seed).sample(args.samples)
+    seconds = time.perf_counter() - start
+    max_walls = obj["info"].get("max_walls", 60)
+    ref = level_statistics(ClutterGenerator(size, max_walls=max_walls, seed=args.seed).sample(args.samples))
+    # a second DR sample: its distance to the first is the sampling noise of the TV columns
+    dr = ClutterGenerator(size, max_walls=max_walls, seed=args.seed + 1).sample(args.samples)
     print(f"{args.file}: {obj['info']}")
-    print(f"| levels ({args.samples}) | repaired | solvable | walls mean (p10-p90) | path mean, solvable (p10-p90) |")
-    print("|---|---:|---:|---|---|")
+    print(f"sampled {args.samples} levels in {seconds:.1f} s ({diffusion.sample_steps} DDIM steps, "
+          f"{torch.get_num_threads()} thread(s))")
+    print(f"| levels ({args.samples}) | repaired | solvable | distinct | walls mean (p10-p90) | "
+          "path mean, solvable (p10-p90) | TV to DR: walls | TV to DR: path |")
+    # TV: total variation to another DR sample of the same size (path: unsolvable as its own value)
+    print("|---|---:|---:|---:|---|---|---:|---:|")
     for name, lv, rep in (("generator", levels, repaired), ("DR", dr, None)):
         s = level_statistics(lv)
         w, p = s["walls"].float(), s["path"][s["solvable"]].float()
         q = lambda x: f"{x.mean():.1f} ({x.quantile(0.1):.0f}-{x.quantile(0.9):.0f})" if x.numel() else "-"  # noqa: E731
+        tv_w, tv_p = total_variation(s["walls"], ref["walls"]), total_variation(s["path"] + 1, ref["path"] + 1)
         print(f"| {name} | {'-' if rep is None else f'{rep.float().mean():.3f}'} | "
-              f"{s['solvable'].float().mean():.3f} | {q(w)} | {q(p)} |")
+              f"{s['solvable'].float().mean():.3f} | {distinct_levels(lv)} | {q(w)} | {q(p)} | {tv_w:.3f} | {tv_p:.3f} |")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -292,6 +318,7 @@ def main(argv: list[str] | None = None) -> None:
     i.add_argument("file", type=Path)
     i.add_argument("--samples", type=int, default=1000)
     i.add_argument("--seed", type=int, default=0)
+    i.add_argument("--threads", type=int, default=2)
     args = parser.parse_args(argv)
     try:
         (_pretrain if args.cmd == "pretrain" else _inspect)(args)
