@@ -143,6 +143,21 @@ def test_denoiser_training_reduces_loss():
 
 
 # ---------------------------------------------------------------- critic and regret
+def test_global_context_sees_the_whole_level():
+    # depth 4: three 3x3 convs before the output one see a 9x9 neighbourhood; the pooled
+    # context carries a change in one corner to the opposite corner, and only it
+    torch.manual_seed(0)
+    x, t = torch.randn(1, NUM_CHANNELS, 13, 13), torch.tensor([7])
+    far = x.clone()
+    far[0, :, 0, 0] += 1.0
+    for context, moves in ((False, False), (True, True)):
+        d = Denoiser(NUM_CHANNELS, hidden=8, depth=4, global_context=context)
+        with torch.no_grad():
+            near_out, far_out = d(x, t), d(far, t)
+        assert bool((near_out[0, :, 12, 12] != far_out[0, :, 12, 12]).any()) is moves
+        assert not torch.equal(near_out[0, :, 0, 0], far_out[0, :, 0, 0])  # the corner itself always moves
+
+
 def test_cvar_regret_by_hand():
     # 4 bins on [0, 1): half the mass in [0, .25), half in [.75, 1); the best half averages .875
     p = torch.tensor([[0.5, 0.0, 0.0, 0.5], [1.0, 0.0, 0.0, 0.0]])

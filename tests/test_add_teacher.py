@@ -62,6 +62,21 @@ def test_a_saved_generator_loads_and_samples_the_same(generator_file):
     assert not any(p.requires_grad for p in loaded.parameters())  # frozen: only the critic learns
 
 
+def test_a_generator_without_global_context_round_trips(tmp_path):
+    torch.manual_seed(0)
+    plain = LevelDiffusion((NUM_CHANNELS, SIZE - 2, SIZE - 2), NoiseSchedule(100),
+                           Denoiser(NUM_CHANNELS, 16, 3, global_context=False), 5)
+    path = save_generator(tmp_path / "plain.pt", plain, domain="maze", size=SIZE)
+    obj = torch.load(path, weights_only=False)
+    assert obj["denoiser"]["global_context"] is False
+    del obj["denoiser"]["global_context"]  # as the files written before the key existed
+    torch.save(obj, path)
+    loaded = load_generator(path, domain="maze", size=SIZE)
+    assert loaded.denoiser.context is None
+    g = lambda: torch.Generator().manual_seed(3)  # noqa: E731
+    assert torch.equal(plain.sample(3, generator=g()), loaded.sample(3, generator=g()))
+
+
 def test_a_wrong_or_missing_generator_is_refused_by_name(generator_file, tmp_path):
     with pytest.raises(ValueError, match=rf"{generator_file}.*size 9 .*needs domain 'maze', size 15"):
         load_generator(generator_file, domain="maze", size=15)

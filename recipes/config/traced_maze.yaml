@@ -102,7 +102,7 @@ paired:               # PAIRED (algo=paired, docs/curriculum.md): the adversary 
   minibatches: 1      # of steps (the adversary is feed-forward)
 
 add:                  # ADD (algo=add, docs/curriculum.md): a pre-trained diffusion generator guided by a critic's regret
-  generator: null     # the generator file (python -m traced_rl.curriculum.add_teacher pretrain); algo=add needs one
+  generator: null     # the generator file (size 15: recipes/generators/maze15.pt; or python -m traced_rl.curriculum.add_teacher pretrain); algo=add needs one
   guidance_weight: 5.0  # the regret gradient's weight ω (official maze config 5.0; 0: the pre-trained distribution)
   alpha: 0.15         # the critic's regret: mean of the best alpha of returns minus the mean (official 0.15)
   num_bins: 100       # the critic's return bins over [0, 1) (official 100)

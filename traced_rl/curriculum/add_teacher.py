@@ -11,8 +11,8 @@ file, its pre-training, and the teacher that guides it by the critic's regret.
   the batch's episodic returns (two-hot over ``num_bins``) train the critic on the raw
   samples, as the official loop does (docs/curriculum.md, "ADD").
 
-    python -m traced_rl.curriculum.add_teacher pretrain --out generators/maze15.pt --steps 6000
-    python -m traced_rl.curriculum.add_teacher inspect generators/maze15.pt --samples 1000
+    python -m traced_rl.curriculum.add_teacher pretrain --out recipes/generators/maze15.pt --steps 6000
+    python -m traced_rl.curriculum.add_teacher inspect recipes/generators/maze15.pt --samples 1000
 """
 
 from __future__ import annotations
@@ -58,7 +58,8 @@ def save_generator(path: str | Path, diffusion: LevelDiffusion, *, domain: str, 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     obj = {"format": GENERATOR_FORMAT, "domain": domain, "size": int(size), "shape": list(diffusion.shape),
-           "denoiser": {"hidden": d.inp.out_channels, "depth": len(d.body) + 2, "time_dim": d.time_dim},
+           "denoiser": {"hidden": d.inp.out_channels, "depth": len(d.body) + 2, "time_dim": d.time_dim,
+                        "global_context": d.global_context},
            "schedule_steps": diffusion.schedule.steps, "sample_steps": diffusion.sample_steps,
            "state": d.state_dict(), "info": dict(info or {})}
     tmp = path.with_name(path.name + ".tmp")
@@ -98,7 +99,8 @@ def load_generator(path: str | Path, *, domain: str, size: int, sample_steps: in
     if got != expected:
         raise ValueError(f"ADD generator {path} is for domain {got[0]!r}, size {got[1]} (samples {got[2]}); this run "
                          f"needs domain {expected[0]!r}, size {expected[1]} (samples {expected[2]})")
-    den = Denoiser(CHANNELS, **obj["denoiser"])
+    # files written before the global context existed have no key: their denoiser had none
+    den = Denoiser(CHANNELS, **{"global_context": False, **obj["denoiser"]})
     den.load_state_dict(obj["state"])
     den.requires_grad_(False)
     return LevelDiffusion(tuple(obj["shape"]), NoiseSchedule(obj["schedule_steps"]), den,

@@ -75,25 +75,40 @@ class Denoiser(nn.Module):
     ``depth`` 3x3 conv layers of ``hidden`` channels (SiLU), the time embedding added after the
     first. Much smaller than the official UNet (128 channels, 3 res blocks, attention): the
     interior is 13x13 and this trains on a CPU.
+
+    With ``global_context`` every layer but the last also adds a linear map of its features'
+    spatial mean and max to every cell: what the UNet's attention and downsampling give it, a
+    view of the whole level. Without it the cells decide the wall density from a 9x9
+    neighbourhood each, and the samples' wall counts come out far narrower than the data's
+    (docs/curriculum.md, ADD: p10-p90 20-37 walls against DR's 6-54).
     """
 
-    def __init__(self, channels: int, hidden: int = 64, depth: int = 3, time_dim: int = 64):
+    def __init__(self, channels: int, hidden: int = 64, depth: int = 3, time_dim: int = 64,
+                 global_context: bool = True):
         super().__init__()
         if depth < 2:
             raise ValueError(f"depth must be >= 2, got {depth}")
-        self.time_dim = time_dim
+        self.time_dim, self.global_context = time_dim, bool(global_context)
         self.time_mlp = nn.Sequential(nn.Linear(time_dim, hidden), nn.SiLU(), nn.Linear(hidden, hidden))
         self.inp = nn.Conv2d(channels, hidden, 3, padding=1)
         self.body = nn.ModuleList(nn.Conv2d(hidden, hidden, 3, padding=1) for _ in range(depth - 2))
+        self.context = nn.ModuleList(nn.Linear(2 * hidden, hidden) for _ in range(depth - 1)) \
+            if self.global_context else None
         self.out = nn.Conv2d(hidden, channels, 3, padding=1)
         self.act = nn.SiLU()
+
+    def _mix(self, h: torch.Tensor, i: int) -> torch.Tensor:
+        if self.context is None:
+            return h
+        pooled = torch.cat([h.mean((-2, -1)), h.amax((-2, -1))], -1)  # [B, 2 * hidden]
+        return h + self.context[i](pooled)[:, :, None, None]
 
     def forward(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         """``x``: ``float[B, C, h, w]``, ``t``: ``int64[B]`` -> predicted noise ``float[B, C, h, w]``."""
         h = self.inp(x) + self.time_mlp(timestep_embedding(t, self.time_dim))[:, :, None, None]
-        h = self.act(h)
-        for conv in self.body:
-            h = self.act(conv(h)) + h
+        h = self._mix(self.act(h), 0)
+        for i, conv in enumerate(self.body, 1):
+            h = self._mix(self.act(conv(h)) + h, i)
         return self.out(h)
 
 

@@ -113,7 +113,8 @@ def _across_keys(cfg: dict) -> list[str]:
     a = cfg.get("add") or {}
     if cfg.get("algo") == "add":  # the generator file is checked before any work (issue 40)
         if a.get("generator") is None:
-            problems.append("add.generator: algo=add needs a pre-trained generator file (python -m "
+            problems.append("add.generator: algo=add needs a pre-trained generator file (env.size=15: the "
+                            "committed recipes/generators/maze15.pt; any size: python -m "
                             "traced_rl.curriculum.add_teacher pretrain --out <file>; docs/curriculum.md, ADD)")
         else:
             try:
