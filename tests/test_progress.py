@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import os
+import select
 import struct
 import sys
 
@@ -29,12 +30,20 @@ def terminal():
         fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24 if columns else 0, columns, 0, 0))
 
     def read() -> bytes:
+        # the kernel hands pty output to the master side from a work queue, so on a busy
+        # machine it arrives late: read until nothing more comes for half a second
         writer.flush()
         os.set_blocking(master, False)
-        try:
-            return os.read(master, 1 << 16)
-        except BlockingIOError:
-            return b""
+        out = b""
+        while select.select([master], [], [], 0.5)[0]:
+            try:
+                chunk = os.read(master, 1 << 16)
+            except BlockingIOError:
+                continue
+            if not chunk:
+                break
+            out += chunk
+        return out
 
     yield set_columns, writer, read
     writer.close()
