@@ -231,3 +231,35 @@ def test_add_recipe_refuses_a_missing_or_mismatched_generator_before_any_work(ge
     assert code not in (None, 0)
     assert f"add.generator={generator_file}" in err and "size 9" in err and "needs domain 'maze', size 11" in err
     assert not run.exists()
+
+
+def test_add_levels_recipe_rows_are_the_generators_samples(generator_file, tmp_path, capsys):
+    """recipes/add_levels.py on a 3-update run: the ω = 0 row is the statistics of the
+    generator's own samples at the same seed (recomputed here), DR's row is DR's; a run dir
+    without an ADD state is refused by name."""
+    from .recipes import load_recipe
+
+    run = tmp_path / "run"
+    run_recipe_here("traced_maze", *TINY_ADD, f"add.generator={generator_file}", "updates=3", f"hydra.run.dir={run}")
+    main = load_recipe("add_levels").main
+    assert main([str(run), "--samples", "6", "--episodes", "1", "--weights", "0", "2"]) == 0
+    rows = {line.split(" | ")[0].lstrip("| "): line.split(" | ")[1:] for line in capsys.readouterr().out.splitlines()
+            if line.startswith("| ADD") or line.startswith("| DR")}
+    assert list(rows) == ["ADD, ω = 0", "ADD, ω = 2", "DR"]
+    levels, repaired, _ = sample_levels(load_generator(generator_file, domain="maze", size=SIZE, sample_steps=4), 6,
+                                        generator=torch.Generator().manual_seed(0), max_walls=9)
+    s = level_statistics(levels)
+    got = rows["ADD, ω = 0"]
+    assert float(got[0]) == pytest.approx(float(repaired.float().mean()), abs=5e-4)
+    assert float(got[1]) == pytest.approx(float(s["solvable"].float().mean()), abs=5e-4)
+    assert got[2].startswith(f"{s['walls'].float().mean():.1f} (")
+    assert 0.0 <= float(got[5]) <= 1.0 and rows["DR"][0] == "-"
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "nowhere")])
+    assert "no checkpoint.pt" in capsys.readouterr().err
+    other = tmp_path / "accel"
+    other.mkdir()
+    torch.save({"domain": "maze", "config": {"algo": "accel"}, "updates": 3, "state": {}}, other / "checkpoint.pt")
+    with pytest.raises(SystemExit):
+        main([str(other)])
+    assert "a maze run of algo=accel, not a maze run of algo=add" in capsys.readouterr().err

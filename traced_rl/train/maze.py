@@ -66,7 +66,8 @@ from traced_rl.train.schema import (
 )
 
 __all__ = ["MazeRun", "MAZE_SCHEMA", "PRESET_DEFAULTS", "resolve_preset", "build_maze_agent", "build_maze_run", "run_state", "load_run_state",
-           "save_checkpoint", "load_checkpoint", "RESUME_IGNORED_KEYS", "eval_suite"]
+           "save_checkpoint", "load_checkpoint", "RESUME_IGNORED_KEYS", "eval_suite",
+           "maze_learnability_evaluator", "build_add_teacher"]
 
 
 @dataclass
@@ -180,7 +181,7 @@ def build_maze_agent(cfg: dict) -> MazeAgent:
                                            heads=tuple(cfg["agent"]["heads"])), device=cfg["device"])
 
 
-def _learnability_evaluator(cfg: dict, agent: MazeAgent):
+def maze_learnability_evaluator(cfg: dict, agent: MazeAgent):
     """SFL's success rates: the student plays the pool's levels in mazes of the training env's
     settings (its own envs, ``sfl.chunk`` episodes at a time); solved = the goal reached."""
     e, s = cfg["env"], cfg["sfl"]
@@ -223,7 +224,7 @@ def _paired_teacher(cfg: dict, env, seed: int) -> PairedTeacher:
     return PairedTeacher(adv_env, adversary, adv_ppo, antagonist_rollout, ant_ppo, antagonist.operator)
 
 
-def _add_teacher(cfg: dict, seed: int) -> ADDTeacher:
+def build_add_teacher(cfg: dict, seed: int) -> ADDTeacher:
     """ADD's teacher: the generator file of ``add.generator`` (checked by the schema), a fresh
     critic (its init from the global torch RNG) and the official maze settings (``add.*``)."""
     a = cfg["add"]
@@ -270,11 +271,11 @@ def build_maze_run(cfg: dict) -> MazeRun:
                          novelty=novelty)
     teacher = None
     if spec.teacher == "learnability":
-        teacher = make_pool(cfg, spec, generator, _learnability_evaluator(cfg, agent), seed + 5)
+        teacher = make_pool(cfg, spec, generator, maze_learnability_evaluator(cfg, agent), seed + 5)
     elif spec.teacher == "adversary":
         teacher = _paired_teacher(cfg, env, seed + 6)
     elif spec.teacher == "diffusion":
-        teacher = _add_teacher(cfg, seed + 7)
+        teacher = build_add_teacher(cfg, seed + 7)
     loop = UEDLoop(env, agent.actor_step, ppo, algo=algo, generator=generator, editor=editor, buffer=buffer,
                    regret=regret, rollout_length=c["rollout_length"], num_parents=lb["num_parents"],
                    replay_draws=replay_draws(buffer),
