@@ -1,0 +1,7 @@
+- algo=traced
+- seed=0
+- level_buffer.defer_admissions=true
+- resume=auto
+- checkpoint.interval=250
+- updates=1000
+- time_limit_minutes=100
