@@ -22,7 +22,7 @@ import sys
 import time
 from pathlib import Path
 
-from traced_rl.eval.runs import read_scalar
+from traced_rl.eval.runs import read_scalar, window_mean
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPLEXITY = ("level_buffer/weighted_num_blocks", "level_buffer/weighted_shortest_path_length")
@@ -46,12 +46,6 @@ def at(rows: list[tuple[int, float]], update: int) -> float | None:
     """Value at the last logged update <= ``update``."""
     before = [v for s, v in rows if s <= update]
     return before[-1] if before else None
-
-
-def window_mean(rows: list[tuple[int, float]], update: int, window: int = 25) -> float | None:
-    """Mean over the updates in ``(update - window, update]`` (the weighted metrics are noisy)."""
-    vals = [v for s, v in rows if update - window < s <= update]
-    return sum(vals) / len(vals) if vals else None
 
 
 def fmt(v: float | None, digits: int = 2) -> str:
@@ -83,7 +77,7 @@ def report(args: argparse.Namespace) -> None:
         print("|---|" + "---:|" * len(marks))
         for algo, d in dirs.items():
             rows = read_scalar(d, name)
-            print(f"| {algo} | " + " | ".join(fmt(window_mean(rows, u), 1) for u in marks) + " |")
+            print(f"| {algo} | " + " | ".join(fmt(window_mean(rows, u, 25), 1) for u in marks) + " |")
     for algo, d in dirs.items():
         cycle = read_scalar(d, "time/cycle_s")
         steps = read_scalar(d, "time/env_steps_per_s")

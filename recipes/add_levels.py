@@ -23,7 +23,7 @@ from pathlib import Path
 import torch
 
 from traced_rl.curriculum.add import sample_levels
-from traced_rl.curriculum.add_teacher import level_statistics
+from traced_rl.curriculum.add_teacher import level_statistics, mean_p10_p90
 from traced_rl.curriculum.level_codec import encode_levels
 from traced_rl.envs.maze.generators import ClutterGenerator
 from traced_rl.train.maze import build_add_teacher, build_maze_agent, maze_learnability_evaluator
@@ -49,12 +49,11 @@ def load(run: Path):
 def summary(name: str, levels, x0: torch.Tensor, repaired: torch.Tensor | None, teacher, solved: torch.Tensor) -> str:
     s = level_statistics(levels)
     w, p = s["walls"].float(), s["path"][s["solvable"]].float()
-    q = lambda x: f"{x.mean():.1f} ({x.quantile(0.1):.0f}-{x.quantile(0.9):.0f})" if x.numel() else "-"  # noqa: E731
     with torch.no_grad():
         regret = teacher.guidance.regret(x0, torch.zeros(x0.shape[0], dtype=torch.int64))
     sol = s["solvable"]
     return (f"| {name} | {'-' if repaired is None else f'{repaired.float().mean():.3f}'} | {sol.float().mean():.3f} | "
-            f"{q(w)} | {q(p)} | {regret.mean():.3f} | {solved.mean():.3f} | "
+            f"{mean_p10_p90(w)} | {mean_p10_p90(p)} | {regret.mean():.3f} | {solved.mean():.3f} | "
             f"{solved[sol].mean() if sol.any() else float('nan'):.3f} |")
 
 

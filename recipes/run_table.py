@@ -1,7 +1,7 @@
 """A markdown table of logged metrics of several run dirs at a few PPO-update marks.
 
-Each cell is the mean of a metric over the ``--window`` updates up to a mark (the rows
-logged at steps ``mark - window < step <= mark``), so per-update metrics are smoothed and a
+Each cell is the mean of the rows a metric logged at steps ``mark - window < step <= mark``
+(:func:`traced_rl.eval.runs.window_mean`; a per-cycle metric weighs each cycle), so per-update metrics are smoothed and a
 metric logged every 250 updates (the in-run ``eval/``) reads its value at the mark; "–"
 where a run logged nothing in that window.
 
@@ -18,16 +18,10 @@ import argparse
 import sys
 from pathlib import Path
 
-from traced_rl.eval.runs import read_scalar, scalar_names
+from traced_rl.eval.runs import read_scalar, scalar_names, window_mean
 
 DEFAULT_METRICS = ("eval/mean/solved_rate", "train/solved_rate", "train/episode_length", "train/explained_variance",
                    "time/cycle_s")
-
-
-def cell(rows: list[tuple[int, float]], mark: int, window: int) -> float | None:
-    """Mean of ``rows``' values at steps in ``(mark - window, mark]``; None if there are none."""
-    vals = [v for s, v in rows if mark - window < s <= mark]
-    return sum(vals) / len(vals) if vals else None
 
 
 def table(runs: list[Path], metrics: list[str], marks: list[int], window: int, digits: int) -> str:
@@ -37,7 +31,7 @@ def table(runs: list[Path], metrics: list[str], marks: list[int], window: int, d
     for metric in metrics:
         for run in runs:
             rows = read_scalar(run, metric)
-            vals = [cell(rows, m, window) for m in marks]
+            vals = [window_mean(rows, m, window) for m in marks]
             lines.append(f"| `{metric}` | {run.name} | "
                          + " | ".join("–" if v is None else f"{v:.{digits}f}" for v in vals) + " |")
     return "\n".join(lines)
@@ -48,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("runs", nargs="+", type=Path, help="run dirs (each with metrics/scalars/)")
     p.add_argument("--metrics", nargs="+", default=list(DEFAULT_METRICS), help="metric names, e.g. train/solved_rate")
     p.add_argument("--marks", nargs="+", type=int, default=[250, 500, 750, 1000], help="PPO-update marks")
-    p.add_argument("--window", type=int, default=50, help="updates averaged up to each mark (default 50)")
+    p.add_argument("--window", type=int, default=50, help="the window of updates up to each mark (default 50)")
     p.add_argument("--digits", type=int, default=3, help="decimals (default 3)")
     args = p.parse_args(argv)
     if args.window < 1 or any(m < 1 for m in args.marks):

@@ -42,7 +42,7 @@ from traced_rl.envs.maze.generators import ClutterGenerator
 from traced_rl.scoring.episodes import find_episodes
 
 __all__ = ["GENERATOR_FORMAT", "pretrain_generator", "save_generator", "load_generator", "file_digest",
-           "ADDTeacher", "level_statistics", "distinct_levels", "total_variation"]
+           "ADDTeacher", "level_statistics", "mean_p10_p90", "distinct_levels", "total_variation"]
 
 GENERATOR_FORMAT = "traced_rl/add-generator/1"
 
@@ -146,6 +146,11 @@ def level_statistics(levels) -> dict[str, torch.Tensor]:
     m = levels.metrics()
     return {"walls": m["num_blocks"], "solvable": m["solvable"],
             "path": torch.where(m["solvable"], m["shortest_path_length"], -1)}
+
+
+def mean_p10_p90(x: torch.Tensor) -> str:
+    """``"mean (p10-p90)"`` of a ``float[N]`` sample, as the level tables print it; ``-`` if empty."""
+    return f"{x.mean():.1f} ({x.quantile(0.1):.0f}-{x.quantile(0.9):.0f})" if x.numel() else "-"
 
 
 def distinct_levels(levels) -> int:
@@ -295,10 +300,9 @@ def _inspect(args: argparse.Namespace) -> None:
     for name, lv, rep in (("generator", levels, repaired), ("DR", dr, None)):
         s = level_statistics(lv)
         w, p = s["walls"].float(), s["path"][s["solvable"]].float()
-        q = lambda x: f"{x.mean():.1f} ({x.quantile(0.1):.0f}-{x.quantile(0.9):.0f})" if x.numel() else "-"  # noqa: E731
         tv_w, tv_p = total_variation(s["walls"], ref["walls"]), total_variation(s["path"] + 1, ref["path"] + 1)
         print(f"| {name} | {'-' if rep is None else f'{rep.float().mean():.3f}'} | "
-              f"{s['solvable'].float().mean():.3f} | {distinct_levels(lv)} | {q(w)} | {q(p)} | {tv_w:.3f} | {tv_p:.3f} |")
+              f"{s['solvable'].float().mean():.3f} | {distinct_levels(lv)} | {mean_p10_p90(w)} | {mean_p10_p90(p)} | {tv_w:.3f} | {tv_p:.3f} |")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -25,7 +25,7 @@ import torch
 from traced_rl.train.checkpoint import SNAPSHOT_DIR
 
 __all__ = ["Domain", "DOMAINS", "RunDir", "Student", "expand_runs", "load_run", "load_student", "load_buffer",
-           "top_buffer_levels", "read_scalar", "scalar_names"]
+           "top_buffer_levels", "read_scalar", "window_mean", "scalar_names"]
 
 
 @dataclass(frozen=True)
@@ -222,6 +222,13 @@ def read_scalar(run_dir: str | Path, name: str) -> list[tuple[int, float]]:
             if len(row) == 2:  # a line cut short by a crash is skipped
                 last[int(float(row[0]))] = float(row[1])
     return sorted(last.items())
+
+
+def window_mean(rows: list[tuple[int, float]], update: int, window: int) -> float | None:
+    """Mean of ``rows``' values (:func:`read_scalar`'s) logged at steps in ``(update - window,
+    update]``; ``None`` if there are none. A metric logged once per cycle weighs each cycle."""
+    vals = [v for s, v in rows if update - window < s <= update]
+    return sum(vals) / len(vals) if vals else None
 
 
 def scalar_names(run_dir: str | Path, prefix: str = "") -> list[str]:
