@@ -12,9 +12,12 @@ from torch import nn
 
 from traced_rl.curriculum.add import (
     CriticTrainer,
+    PathCritic,
     RegretGuidance,
     ReturnCritic,
     cvar_regret,
+    discounted_walks,
+    make_critic,
     sample_levels,
     two_hot_returns,
 )
@@ -230,6 +233,96 @@ def test_critic_trainer_ring_and_learning():
     for _ in range(8):
         assert isinstance(tr.update(g), float)
     assert fixed_loss() < 0.7 * before
+
+
+# ---------------------------------------------------------------- the path critic's search
+def _maps(text: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """0/1 free, goal and agent maps ``[1, 1, h, w]`` of a level's interior, from its encoding."""
+    x = encode_levels(_one(text, 0))
+    return (x[:, :1] < 0).float(), (x[:, 2:3] > 0).float(), (x[:, 1:2] > 0).float()
+
+
+def test_discounted_walks_by_hand():
+    # a corridor A . G: v after k steps at A = sum over walks G -> A of j <= k moves of s^j, s = gamma/4;
+    # the walks of 2 moves: 1 (G . A); of 4: 2 (G . G . A, G . A . A); 3 moves: none (odd)
+    free, goal, agent = _maps("#####\n#A.G#\n#####\n")
+    s = 0.8 / 4
+    for k, want in ((1, 0.0), (2, s**2), (3, s**2), (4, s**2 + 2 * s**4)):
+        got = discounted_walks(free, goal, agent, torch.tensor([0.8]), k)
+        assert float(got[0, 0]) == pytest.approx(want, rel=1e-6), k
+    # a wall between them: the goal is out of reach, so exactly 0 at any depth
+    free, goal, agent = _maps("#####\n#A#G#\n#####\n")
+    assert discounted_walks(free, goal, agent, torch.tensor([0.5, 1.0]), 20).tolist() == [[0.0, 0.0]]
+
+
+def test_discounted_walks_match_the_matrix_oracle_and_bound_the_path():
+    # v = sum_{j <= k} (s F A)^j g over the grid's cells (A: 4-adjacency, F: free cells), the
+    # walk count of DR levels by dense matrix powers; and v >= s^d at the BFS path length d
+    levels = ClutterGenerator(9, max_walls=20, seed=3).sample(12)
+    m = levels.metrics()
+    x = encode_levels(levels)
+    free, goal, agent = (x[:, :1] < 0).float(), (x[:, 2:3] > 0).float(), (x[:, 1:2] > 0).float()
+    k, gamma = 20, 0.9
+    got = discounted_walks(free, goal, agent, torch.tensor([gamma]), k)[:, 0].double()
+    n = 7
+    cells = torch.arange(n * n)
+    r, c = cells // n, cells % n
+    adj = (((r[:, None] - r[None]).abs() + (c[:, None] - c[None]).abs()) == 1).double()
+    for i in range(len(levels)):
+        step = gamma / 4 * free[i].flatten().double()[:, None] * adj
+        v, term = goal[i].flatten().double(), goal[i].flatten().double()
+        for _ in range(k):
+            term = step @ term
+            v = v + term
+        assert float(got[i]) == pytest.approx(float(agent[i].flatten().double() @ v), rel=1e-5)
+        if bool(m["solvable"][i]):
+            assert float(got[i]) >= (gamma / 4) ** int(m["shortest_path_length"][i]) * (1 - 1e-5)
+        else:
+            assert float(got[i]) == 0.0
+
+
+def test_path_critic_learns_path_length_that_the_conv_critic_cannot_see():
+    # deterministic returns falling with the shortest path: after the same few steps on clean
+    # levels the path critic ranks held-out levels by path far better than the conv critic
+    torch.manual_seed(0)
+    gen = ClutterGenerator(15, max_walls=40, seed=5)
+
+    def batch(n):
+        lv = gen.sample(n)
+        m = lv.metrics()
+        keep = m["solvable"]
+        path = m["shortest_path_length"][keep].float()
+        r = (1 - path / 40).clamp(0.0, 0.99)
+        return encode_levels(lv)[keep], two_hot_returns(r[:, None], torch.ones(len(r), 1, dtype=torch.bool), 20), path
+    train_x, train_t, _ = batch(400)
+    test_x, _, test_path = batch(150)
+    sched = NoiseSchedule(2, beta_start=1e-4, beta_end=1e-4)  # near noiseless
+    diff = LevelDiffusion((NUM_CHANNELS, 13, 13), sched, Denoiser(NUM_CHANNELS, 8, 2), 2)
+    corr = {}
+    for name in ("conv", "path"):
+        torch.manual_seed(1)
+        critic = make_critic(name, NUM_CHANNELS, 20)
+        tr = CriticTrainer(critic, diff, capacity=len(train_x), batch_size=64, iterations=100, lr=3e-3)
+        tr.add(train_x, train_t)
+        tr.update(torch.Generator().manual_seed(2))
+        with torch.no_grad():
+            p = torch.softmax(critic(test_x, torch.zeros(len(test_x), dtype=torch.int64)), -1)
+        mean = (p * torch.arange(20)).sum(-1)
+        corr[name] = float(torch.corrcoef(torch.stack([mean, -test_path]))[0, 1])
+    assert corr["path"] > 0.6 and corr["path"] > corr["conv"] + 0.4, corr
+
+
+def test_path_critic_guidance_is_finite_on_noise():
+    # guidance differentiates the critic at pure-noise inputs: no NaN / inf from the log of tiny values
+    torch.manual_seed(0)
+    critic = PathCritic(NUM_CHANNELS, num_bins=10)
+    x = torch.randn(8, NUM_CHANNELS, 13, 13) * 3
+    grad = RegretGuidance(critic, alpha=0.15)(x, torch.full((8,), 999, dtype=torch.int64))
+    assert torch.isfinite(grad).all() and grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="add.critic: unknown critic 'unet'"):
+        make_critic("unet", NUM_CHANNELS, 10)
+    with pytest.raises(ValueError, match="gammas"):
+        PathCritic(NUM_CHANNELS, gammas=(0.0,))
 
 
 # ---------------------------------------------------------------- guided sampler

@@ -175,6 +175,37 @@ def test_observe_trains_the_critic_on_each_levels_returns(generator_file):
     assert any(not torch.equal(before[k], v) for k, v in teacher.critic.state_dict().items())
 
 
+class WallSumCritic(torch.nn.Module):
+    """2 bins, P(high) rising with the wall channel's sum whatever its one weight learns."""
+
+    num_bins = 2
+
+    def __init__(self):
+        super().__init__()
+        self.w = torch.nn.Parameter(torch.zeros(()))
+
+    def forward(self, x, t):
+        s = (torch.nn.functional.softplus(self.w) + 0.1) * x[:, 0].sum((-2, -1))
+        return torch.stack([torch.zeros_like(s), s], -1)
+
+
+@pytest.mark.parametrize("sign", [1, -1])
+def test_observe_logs_how_the_critic_ranks_the_new_levels(generator_file, sign):
+    # returns ordered as the critic's predictions (sign 1) or against them (-1): Spearman +-1,
+    # logged once the ring is full (and before the critic trains on that batch)
+    torch.manual_seed(0)
+    teacher = ADDTeacher(load_generator(generator_file, domain="maze", size=SIZE), WallSumCritic(), guidance_weight=0.0,
+                         max_walls=20, critic_capacity=8, critic_batch=4, critic_iterations=2,
+                         generator_digest=file_digest(generator_file), seed=0)
+    for i in range(3):
+        teacher.propose(4, i)
+        rank = teacher._x0[:, 0].sum((-2, -1)).argsort().argsort().float()  # 0..3 by wall sum
+        r = 0.1 + 0.2 * (rank if sign > 0 else 3 - rank)
+        metrics = teacher.observe(None, _batch([[0, 1]] * 4, [[0.0, float(v)] for v in r]), i)
+        assert ("teacher/add_critic_spearman" in metrics) == (i == 2)
+    assert metrics["teacher/add_critic_spearman"] == pytest.approx(float(sign))
+
+
 def test_state_dict_round_trip_continues_bit_for_bit(generator_file):
     b = _batch([[0, 1, 0, 1]] * 4, [[0.0, 0.5, 0.0, 0.5]] * 4)
     a = _teacher(generator_file, seed=2)
@@ -220,6 +251,26 @@ def test_add_recipe_resumes_bit_for_bit(generator_file, tmp_path):
     assert all(torch.equal(sa["teacher"]["critic"][k], sb["teacher"]["critic"][k]) for k in sa["teacher"]["critic"])
     assert sa["teacher"]["rows"] == sb["teacher"]["rows"] == 8  # the critic trained (4 rows per update at most)
     assert sa["teacher"]["generator_digest"] == file_digest(generator_file)
+
+
+def test_a_run_from_before_add_critic_resumes_with_its_conv_critic(generator_file, tmp_path):
+    # a run stored before the key existed (no add.critic, no critic_kind) had the conv critic:
+    # a plain resume rebuilds that one (MAZE_SCHEMA.legacy), not the newer default; asking for
+    # the other critic is refused by name, before the run changes
+    run = tmp_path / "old"
+    run_recipe_here("traced_maze", *TINY_ADD, f"add.generator={generator_file}", "add.critic=conv", "updates=2",
+                    f"hydra.run.dir={run}")
+    path = run / "checkpoint.pt"
+    saved = torch.load(path, weights_only=False)
+    del saved["config"]["add"]["critic"], saved["state"]["teacher"]["critic_kind"]
+    torch.save(saved, path)
+    before = path.read_bytes()
+    code, err = recipe_exit_here("traced_maze", "updates=3", "add.critic=path", f"resume={run}")
+    assert code not in (None, 0) and "add.critic=conv" in err and path.read_bytes() == before
+    run_recipe_here("traced_maze", "updates=3", f"resume={run}")
+    after = torch.load(path, weights_only=False)
+    assert after["updates"] == 3 and after["state"]["teacher"]["critic_kind"] == "conv"
+    assert after["config"]["add"]["critic"] == "conv"
 
 
 def test_add_recipe_refuses_a_missing_or_mismatched_generator_before_any_work(generator_file, tmp_path):

@@ -111,8 +111,9 @@ add:                  # ADD (algo=add, docs/curriculum.md): a pre-trained diffus
   critic_capacity: 1600  # (level, return distribution) rows the critic learns from (official 1600)
   critic_batch: 128   # rows per critic step (official 128)
   critic_iterations: 5  # critic steps per PPO update, once its rows are full (official 5)
-  critic_lr: 3.0e-4   # AdamW (official 3e-4)
+  critic_lr: 1.0e-3   # AdamW (official 3e-4, for its 128-channel UNet; the path critic learned in ~5k steps at 1e-3 offline: docs/curriculum.md)
   critic_weight_decay: 0.05  # (official 0.05)
+  critic: path        # the critic's network: path (a learned soft search from the goal) or conv (2 convs, mean pool); the official is an encoder UNet
 
 eval:
   interval: 250       # PPO updates between evaluations; 0 = off

@@ -2,6 +2,9 @@
 
 * :class:`ReturnCritic`: a time-conditioned conv net that maps a (noisy) level tensor to logits
   over ``num_bins`` return bins (100 over ``[0, 1)`` in the official maze config).
+* :class:`PathCritic`: the same map through a learned soft breadth-first search from the goal,
+  so the path length from the agent, which a few convolutions cannot see, is one of its features.
+* :data:`CRITICS` and :func:`make_critic`: the critics by name (``add.critic``).
 * :func:`two_hot_returns`: a level's episodic returns as the soft categorical target.
 * :func:`cvar_regret`: the official ``cvar-mean`` metric, the mean of the best ``alpha`` of the
   return distribution minus its mean, differentiable in the probabilities.
@@ -19,11 +22,20 @@ import torch
 from torch import nn
 
 from traced_rl.curriculum.diffusion import LevelDiffusion, timestep_embedding
+from traced_rl.curriculum.level_codec import CHANNEL_AGENT as _AGENT
+from traced_rl.curriculum.level_codec import CHANNEL_GOAL as _GOAL
+from traced_rl.curriculum.level_codec import CHANNEL_WALL as _WALL
 from traced_rl.curriculum.level_codec import decode_levels
 from traced_rl.envs.maze.level import MazeLevel
 
 __all__ = [
     "ReturnCritic",
+    "PathCritic",
+    "discounted_walks",
+    "CRITICS",
+    "make_critic",
+    "bins_mean",
+    "spearman",
     "two_hot_returns",
     "cvar_regret",
     "CriticTrainer",
@@ -54,6 +66,104 @@ class ReturnCritic(nn.Module):
         h = self.act(self.conv1(x) + self.time_mlp(timestep_embedding(t, self.time_dim))[:, :, None, None])
         h = self.act(self.conv2(h))
         return self.head(h.mean((-2, -1)))
+
+
+def discounted_walks(free: torch.Tensor, goal: torch.Tensor, agent: torch.Tensor, gammas: torch.Tensor,
+                     iterations: int) -> torch.Tensor:
+    """The soft search of :class:`PathCritic`: ``float[B, G]``, the agent's value after ``iterations`` steps of::
+
+        v <- goal + (gamma / 4) * free * (sum of v over the 4 neighbours),   from v = goal
+
+    per discount, read as ``sum(agent * v)``. With 0/1 ``free`` (outside the grid: walls),
+    one-hot ``goal`` and ``agent`` it is ``sum_{k <= iterations} (gamma / 4) ** k * W_k``,
+    ``W_k`` the walks of ``k`` moves from the goal to the agent through free cells: 0 when the
+    goal is out of reach (or over ``iterations`` moves away), led by ``(gamma / 4) ** d`` at
+    the shortest path ``d``, so ``log`` of it is nearly linear in ``d``. A sum, not the max of
+    an exact breadth-first search, because its backward pass is ~10x cheaper on the CPU
+    (guidance differentiates it 50 times per batch).
+
+    Args:
+        free, goal, agent: ``float[B, 1, h, w]`` (free-space probability, goal and agent weights).
+        gammas: ``float[G]`` discounts in ``(0, 1]``.
+    """
+    step = free * (gammas.view(1, -1, 1, 1) / 4)  # [B, G, h, w]
+    v = goal.expand_as(step)
+    for _ in range(iterations):
+        p = nn.functional.pad(v, (1, 1, 1, 1))
+        v = goal + step * (p[..., :-2, 1:-1] + p[..., 2:, 1:-1] + p[..., 1:-1, :-2] + p[..., 1:-1, 2:])
+    return (agent * v).sum((-2, -1))
+
+
+class PathCritic(nn.Module):
+    """Logits ``float[B, num_bins]`` of the student's return on a noisy level ``x_t`` at step ``t``,
+    read from a learned soft search from the goal.
+
+    A maze's difficulty is mostly its path from the agent to the goal, which a few 3x3 convs and
+    a mean pool cannot measure (:class:`ReturnCritic` learned only the marginal return
+    distribution, docs/curriculum.md, ADD). Here each cell's free-space probability, goal weight
+    and agent weight (softmaxes over the cells) are the level's wall, goal and agent channels
+    (:mod:`~traced_rl.curriculum.level_codec`'s layout) times a learned scale, plus a learned
+    correction from two 3x3 convs (time embedding added), zero at the start; :func:`discounted_walks` spreads value from the goal through free cells for each
+    discount in ``gammas``; the head maps ``log`` of the agent's values, the pooled conv
+    features and the time embedding to logits. Differentiable in ``x``, as guidance needs.
+    """
+
+    def __init__(self, channels: int, num_bins: int = 100, hidden: int = 32, time_dim: int = 64,
+                 iterations: int = 32, gammas: tuple[float, ...] = (0.5, 1.0)):
+        super().__init__()
+        if iterations < 1 or not gammas or not all(0 < g <= 1 for g in gammas):
+            raise ValueError(f"need iterations >= 1 and gammas in (0, 1], got {iterations}, {gammas}")
+        self.num_bins, self.time_dim, self.iterations = num_bins, time_dim, iterations
+        self.register_buffer("gammas", torch.tensor(gammas).view(1, -1, 1, 1), persistent=False)
+        self.time_mlp = nn.Sequential(nn.Linear(time_dim, hidden), nn.SiLU(), nn.Linear(hidden, hidden))
+        self.conv1 = nn.Conv2d(channels, hidden, 3, padding=1)
+        self.conv2 = nn.Conv2d(hidden, hidden, 3, padding=1)
+        # free-space, goal and agent logits: the level's own channels (scaled) plus a learned
+        # correction, zero at the start, so the search is the exact one on clean levels from
+        # the first step and learning starts from a meaningful path value
+        self.maps = nn.Conv2d(hidden, 3, 1)
+        nn.init.zeros_(self.maps.weight)
+        nn.init.zeros_(self.maps.bias)
+        self.map_scale = nn.Parameter(torch.full((1, 3, 1, 1), 5.0))
+        self.register_buffer("map_sign", torch.tensor([-1.0, 1.0, 1.0]).view(1, 3, 1, 1), persistent=False)
+        self.head = nn.Sequential(nn.Linear(len(gammas) + 2 * hidden, hidden), nn.SiLU(), nn.Linear(hidden, num_bins))
+        # how far to trust the search at step t: most of training is at steps where x_t is
+        # nearly pure noise and the search meaningless; a gate of t learns that directly
+        self.gate = nn.Linear(hidden, len(gammas))
+        self.act = nn.SiLU()
+
+    def path_values(self, x: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(values float[B, G], features float[B, 2 * hidden])``: the search's value at the agent
+        per discount, and the pooled conv features with the time embedding."""
+        temb = self.time_mlp(timestep_embedding(t, self.time_dim))
+        h = self.act(self.conv1(x) + temb[:, :, None, None])
+        h = self.act(self.conv2(h))
+        own = x[:, [_WALL, _GOAL, _AGENT]] * self.map_sign  # [B, 3, h, w]: free, goal, agent as +1
+        m = self.maps(h) + self.map_scale * own
+        free = torch.sigmoid(m[:, :1])  # [B, 1, h, w]
+        goal = torch.softmax(m[:, 1].flatten(1), -1).view_as(free)
+        agent = torch.softmax(m[:, 2].flatten(1), -1).view_as(free)
+        values = discounted_walks(free, goal, agent, self.gammas.flatten(), self.iterations)
+        return values, torch.cat([h.mean((-2, -1)), temb], -1)
+
+    def forward(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """``x``: ``float[B, C, h, w]``, ``t``: ``int64[B]`` -> logits ``float[B, num_bins]``."""
+        values, features = self.path_values(x, t)
+        temb = features[:, -self.gate.in_features:]
+        # 1e-30 < (0.5 / 4) ** 32: every path the search reaches stays apart in the log; / 32
+        # brings a corridor's log value (~ -1.4 per move) near the features' scale
+        path = torch.log(values + 1e-30) / 32 * torch.sigmoid(self.gate(temb))
+        return self.head(torch.cat([path, features], -1))
+
+
+CRITICS: dict[str, type[nn.Module]] = {"conv": ReturnCritic, "path": PathCritic}
+
+
+def make_critic(name: str, channels: int, num_bins: int) -> nn.Module:
+    """The critic ``name`` (a key of :data:`CRITICS`) for ``channels``-channel levels and ``num_bins`` bins."""
+    if name not in CRITICS:
+        raise ValueError(f"add.critic: unknown critic {name!r}; known: {sorted(CRITICS)}")
+    return CRITICS[name](channels, num_bins=num_bins)
 
 
 def two_hot_returns(
@@ -116,6 +226,24 @@ def cvar_regret(probs: torch.Tensor, alpha: float, low: float = 0.0, high: float
     # 1e-8 as in the official code: empty bins have tail 0, so the term vanishes there
     tail_mean = (tail * (edges + d * (1 - tail / (2 * probs + 1e-8)))).sum(-1) / alpha
     return tail_mean - (probs * (edges + d / 2)).sum(-1)
+
+
+def bins_mean(probs: torch.Tensor, low: float = 0.0, high: float = 1.0) -> torch.Tensor:
+    """Mean ``float[B]`` of categorical distributions ``float[B, N]`` over ``[low, high)`` (bin centres)."""
+    n = probs.shape[-1]
+    return (probs * (low + (high - low) * (torch.arange(n, dtype=probs.dtype) + 0.5) / n)).sum(-1)
+
+
+def spearman(a: torch.Tensor, b: torch.Tensor) -> float:
+    """Spearman's rank correlation of two ``float[N]`` samples (ties share their mean rank; 0 if one is constant)."""
+    def ranks(x: torch.Tensor) -> torch.Tensor:
+        _, inv, counts = torch.unique(x.double(), return_inverse=True, return_counts=True)
+        first = torch.cumsum(counts, 0) - counts  # the rank of each distinct value's first copy
+        return (first + (counts - 1) / 2)[inv]
+    ra, rb = ranks(a), ranks(b)
+    ra, rb = ra - ra.mean(), rb - rb.mean()
+    den = float(ra.norm() * rb.norm())
+    return float((ra * rb).sum()) / den if den > 0 else 0.0
 
 
 class CriticTrainer:

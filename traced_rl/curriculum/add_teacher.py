@@ -29,10 +29,12 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
 from traced_rl.curriculum.add import (
+    CRITICS,
     CriticTrainer,
     RegretGuidance,
-    ReturnCritic,
+    bins_mean,
     sample_levels,
+    spearman,
     two_hot_returns,
 )
 from traced_rl.curriculum.diffusion import Denoiser, LevelDiffusion, NoiseSchedule
@@ -174,7 +176,7 @@ class ADDTeacher:
 
     Args:
         diffusion: the pre-trained generator (:func:`load_generator`); frozen.
-        critic: the environment critic (:class:`~traced_rl.curriculum.add.ReturnCritic`).
+        critic: the environment critic (one of :data:`~traced_rl.curriculum.add.CRITICS`).
         guidance_weight: ω (5.0 official for the maze); 0 samples the pre-trained distribution.
         alpha: the CVaR tail of the regret (0.15 official).
         max_walls: the decoder's wall cap (the official code keeps ``n_clutter - 1`` = 59).
@@ -186,7 +188,7 @@ class ADDTeacher:
         seed: the teacher's own generator (sampling noise, the critic's noise and draws).
     """
 
-    def __init__(self, diffusion: LevelDiffusion, critic: ReturnCritic, *, guidance_weight: float = 5.0,
+    def __init__(self, diffusion: LevelDiffusion, critic: torch.nn.Module, *, guidance_weight: float = 5.0,
                  alpha: float = 0.15, max_walls: int | None = 59, return_key: NestedKey = ("next", "reward"),
                  critic_capacity: int = 1600, critic_batch: int = 128, critic_iterations: int = 5,
                  critic_lr: float = 3e-4, critic_weight_decay: float = 0.05, generator_digest: str | None = None,
@@ -232,6 +234,13 @@ class ADDTeacher:
         padded[rows, slot], mask[rows, slot] = ret.float(), True
         have = count > 0
         metrics = {"teacher/add_levels_with_returns": float(have.sum())}
+        if int(have.sum()) >= 3 and self.trainer.rows >= self.trainer.min_rows:
+            # does the critic (trained, not yet on these levels) rank them as the student's returns do?
+            with torch.no_grad():
+                x0 = self._x0[have]
+                probs = torch.softmax(self.critic(x0, torch.zeros(x0.shape[0], dtype=torch.int64)), -1)
+            actual = (padded[have] * mask[have]).sum(-1) / mask[have].sum(-1)
+            metrics["teacher/add_critic_spearman"] = spearman(bins_mean(probs), actual)
         if bool(have.any()):
             self.trainer.add(self._x0[have], two_hot_returns(padded[have], mask[have], self.critic.num_bins))
         loss = self.trainer.update(self.rng)
@@ -245,19 +254,28 @@ class ADDTeacher:
         return {"critic": self.critic.state_dict(), "optimizer": t.optimizer.state_dict(),
                 "levels": t.levels, "targets": t.targets, "rows": t.rows, "next": t.next,
                 "rng": self.rng.get_state(), "x0": self._x0,
-                "generator_digest": self.generator_digest}
+                "generator_digest": self.generator_digest, "critic_kind": _critic_kind(self.critic)}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         saved = state.get("generator_digest")
         if saved is not None and self.generator_digest is not None and saved != self.generator_digest:
             raise ValueError(f"this run was trained with an ADD generator of SHA-256 {saved[:12]}..., the file given "
                              f"now has {self.generator_digest[:12]}...: resume with the run's own generator file")
+        kind, mine = state.get("critic_kind", "conv"), _critic_kind(self.critic)  # states before the key: conv
+        if kind != mine:
+            raise ValueError(f"this run's ADD critic is add.critic={kind}, this start builds add.critic={mine}: "
+                             f"resume with add.critic={kind}")
         t = self.trainer
         self.critic.load_state_dict(state["critic"])
         t.optimizer.load_state_dict(state["optimizer"])
         t.levels, t.targets, t.rows, t.next = state["levels"], state["targets"], state["rows"], state["next"]
         self.rng.set_state(state["rng"])
         self._x0 = state["x0"]
+
+
+def _critic_kind(critic: torch.nn.Module) -> str:
+    """The ``add.critic`` name of a critic module (its class's key in :data:`CRITICS`)."""
+    return next((k for k, cls in CRITICS.items() if type(critic) is cls), type(critic).__name__)
 
 
 # ---------------------------------------------------------------------------- command line

@@ -23,10 +23,11 @@ import torch
 
 from traced_rl.envs.maze.level import DIR_TO_VEC, MazeLevel
 
-__all__ = ["NUM_CHANNELS", "encode_levels", "decode_levels"]
+__all__ = ["NUM_CHANNELS", "CHANNEL_WALL", "CHANNEL_AGENT", "CHANNEL_GOAL", "encode_levels", "decode_levels"]
 
 NUM_CHANNELS = 5
 _WALL, _AGENT, _GOAL, _DX, _DY = range(NUM_CHANNELS)
+CHANNEL_WALL, CHANNEL_AGENT, CHANNEL_GOAL = _WALL, _AGENT, _GOAL
 
 
 def encode_levels(levels: MazeLevel) -> torch.Tensor:

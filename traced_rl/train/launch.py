@@ -289,8 +289,8 @@ def prepare(composed: Mapping, overrides: Sequence[str], run_dir: str | Path, sc
     refused = []
     for key, value in mine.items():
         old = stored.get(key, _MISSING)
-        if old is _MISSING:  # a key newer than the run (or one that may change): this start's value
-            _set(effective, key, value)
+        if old is _MISSING:  # a key newer than the run: the value the run had in effect, else this start's
+            _set(effective, key, schema.legacy[key] if key in schema.legacy and key not in given else value)
             continue
         if key in given and value != old:
             if _may_change(key):

@@ -19,7 +19,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from traced_rl.agents import MazeAgent, MazeAgentConfig, make_maze_agent
 from traced_rl.agents.adversary import make_adversary_agent
 from traced_rl.agents.ppo import PPO, PPOConfig
-from traced_rl.curriculum.add import ReturnCritic
+from traced_rl.curriculum.add import CRITICS, make_critic
 from traced_rl.curriculum.add_teacher import ADDTeacher, file_digest, load_generator
 from traced_rl.curriculum.loop import UEDLoop
 from traced_rl.curriculum.paired import PairedTeacher
@@ -158,8 +158,9 @@ MAZE_SCHEMA = Schema("maze", merge_keys(COMMON_KEYS, {
             "guidance_weight": Key(float, min=0), "alpha": Key(float, min=0, max=1, min_open=True),
             "num_bins": POSITIVE_INT, "sample_steps": POSITIVE_INT, "max_walls": POSITIVE_INT,
             "critic_capacity": POSITIVE_INT, "critic_batch": POSITIVE_INT, "critic_iterations": POSITIVE_INT,
-            "critic_lr": Key(float, min=0, min_open=True), "critic_weight_decay": Key(float, min=0)},
-}), cross=(_across_keys,))
+            "critic_lr": Key(float, min=0, min_open=True), "critic_weight_decay": Key(float, min=0),
+            "critic": Key(str, choices=tuple(CRITICS))},
+}), cross=(_across_keys,), legacy={"add.critic": "conv"})  # runs before the key had the conv critic
 
 
 def eval_suite(cfg: dict) -> dict:
@@ -229,7 +230,7 @@ def build_add_teacher(cfg: dict, seed: int) -> ADDTeacher:
     critic (its init from the global torch RNG) and the official maze settings (``add.*``)."""
     a = cfg["add"]
     diffusion = load_generator(a["generator"], domain="maze", size=cfg["env"]["size"], sample_steps=a["sample_steps"])
-    critic = ReturnCritic(diffusion.shape[0], num_bins=a["num_bins"])
+    critic = make_critic(a.get("critic", MAZE_SCHEMA.legacy["add.critic"]), diffusion.shape[0], a["num_bins"])
     return ADDTeacher(diffusion, critic, guidance_weight=a["guidance_weight"], alpha=a["alpha"],
                       max_walls=min(a["max_walls"], cfg["env"]["max_walls"] - 1), critic_capacity=a["critic_capacity"],
                       critic_batch=a["critic_batch"], critic_iterations=a["critic_iterations"],

@@ -24,7 +24,7 @@ from __future__ import annotations
 import difflib
 import math
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import torch
@@ -185,6 +185,9 @@ class Schema:
     domain: str
     keys: Mapping[str, Any]
     cross: tuple[Callable[[Mapping], list[str]], ...] = ()
+    # keys added after runs were stored, each with the value that reproduces such a run (a
+    # resume of a run without the key takes it, not the recipe's newer default)
+    legacy: Mapping[str, Any] = field(default_factory=dict)
 
     def check(self, cfg: Mapping) -> list[str]:
         """Every problem of ``cfg`` (its ``hydra`` group is ignored): unknown and missing keys,
