@@ -103,9 +103,11 @@ class PathCritic(nn.Module):
     distribution, docs/curriculum.md, ADD). Here each cell's free-space probability, goal weight
     and agent weight (softmaxes over the cells) are the level's wall, goal and agent channels
     (:mod:`~traced_rl.curriculum.level_codec`'s layout) times a learned scale, plus a learned
-    correction from two 3x3 convs (time embedding added), zero at the start; :func:`discounted_walks` spreads value from the goal through free cells for each
-    discount in ``gammas``; the head maps ``log`` of the agent's values, the pooled conv
-    features and the time embedding to logits. Differentiable in ``x``, as guidance needs.
+    correction from two 3x3 convs (time embedding added), zero at the start.
+    :func:`discounted_walks` spreads value from the goal through free cells for each discount in
+    ``gammas``; the head maps ``log`` of the agent's values (times a learned gate of ``t``), the
+    pooled conv features and the time embedding to logits. Differentiable in ``x``, as guidance
+    needs.
     """
 
     def __init__(self, channels: int, num_bins: int = 100, hidden: int = 32, time_dim: int = 64,
@@ -132,9 +134,9 @@ class PathCritic(nn.Module):
         self.gate = nn.Linear(hidden, len(gammas))
         self.act = nn.SiLU()
 
-    def path_values(self, x: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(values float[B, G], features float[B, 2 * hidden])``: the search's value at the agent
-        per discount, and the pooled conv features with the time embedding."""
+    def path_values(self, x: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(values float[B, G], pooled float[B, hidden], temb float[B, hidden])``: the search's
+        value at the agent per discount, the pooled conv features and the time embedding."""
         temb = self.time_mlp(timestep_embedding(t, self.time_dim))
         h = self.act(self.conv1(x) + temb[:, :, None, None])
         h = self.act(self.conv2(h))
@@ -144,16 +146,15 @@ class PathCritic(nn.Module):
         goal = torch.softmax(m[:, 1].flatten(1), -1).view_as(free)
         agent = torch.softmax(m[:, 2].flatten(1), -1).view_as(free)
         values = discounted_walks(free, goal, agent, self.gammas.flatten(), self.iterations)
-        return values, torch.cat([h.mean((-2, -1)), temb], -1)
+        return values, h.mean((-2, -1)), temb
 
     def forward(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         """``x``: ``float[B, C, h, w]``, ``t``: ``int64[B]`` -> logits ``float[B, num_bins]``."""
-        values, features = self.path_values(x, t)
-        temb = features[:, -self.gate.in_features:]
+        values, pooled, temb = self.path_values(x, t)
         # 1e-30 < (0.5 / 4) ** 32: every path the search reaches stays apart in the log; / 32
         # brings a corridor's log value (~ -1.4 per move) near the features' scale
         path = torch.log(values + 1e-30) / 32 * torch.sigmoid(self.gate(temb))
-        return self.head(torch.cat([path, features], -1))
+        return self.head(torch.cat([path, pooled, temb], -1))
 
 
 CRITICS: dict[str, type[nn.Module]] = {"conv": ReturnCritic, "path": PathCritic}
