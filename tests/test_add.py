@@ -323,6 +323,8 @@ def test_path_critic_guidance_is_finite_on_noise():
         make_critic("unet", NUM_CHANNELS, 10)
     with pytest.raises(ValueError, match="gammas"):
         PathCritic(NUM_CHANNELS, gammas=(0.0,))
+    with pytest.raises(ValueError, match="map_scale"):
+        PathCritic(NUM_CHANNELS, map_scale=(5.0, 0.0, 5.0))
 
 
 # ---------------------------------------------------------------- guided sampler

@@ -111,10 +111,13 @@ class PathCritic(nn.Module):
     """
 
     def __init__(self, channels: int, num_bins: int = 100, hidden: int = 32, time_dim: int = 64,
-                 iterations: int = 32, gammas: tuple[float, ...] = (0.5, 1.0)):
+                 iterations: int = 32, gammas: tuple[float, ...] = (0.5, 1.0),
+                 map_scale: tuple[float, float, float] = (5.0, 40.0, 40.0)):
         super().__init__()
         if iterations < 1 or not gammas or not all(0 < g <= 1 for g in gammas):
             raise ValueError(f"need iterations >= 1 and gammas in (0, 1], got {iterations}, {gammas}")
+        if len(map_scale) != 3 or min(map_scale) <= 0:
+            raise ValueError(f"map_scale must be 3 positive scales (free, goal, agent), got {map_scale}")
         self.num_bins, self.time_dim, self.iterations = num_bins, time_dim, iterations
         self.register_buffer("gammas", torch.tensor(gammas).view(1, -1, 1, 1), persistent=False)
         self.time_mlp = nn.Sequential(nn.Linear(time_dim, hidden), nn.SiLU(), nn.Linear(hidden, hidden))
@@ -122,11 +125,14 @@ class PathCritic(nn.Module):
         self.conv2 = nn.Conv2d(hidden, hidden, 3, padding=1)
         # free-space, goal and agent logits: the level's own channels (scaled) plus a learned
         # correction, zero at the start, so the search is the exact one on clean levels from
-        # the first step and learning starts from a meaningful path value
+        # the first step and learning starts from a meaningful path value. The goal and agent
+        # scales start high: the generator's raw samples mark them faintly (on a run's ring the
+        # agent channel peaks at ~0, not +1, over a floor of ~-1), and at 5 a softmax over the
+        # cells put only ~half its weight on the marked cell (docs/curriculum.md, ADD)
         self.maps = nn.Conv2d(hidden, 3, 1)
         nn.init.zeros_(self.maps.weight)
         nn.init.zeros_(self.maps.bias)
-        self.map_scale = nn.Parameter(torch.full((1, 3, 1, 1), 5.0))
+        self.map_scale = nn.Parameter(torch.tensor(map_scale, dtype=torch.float32).view(1, 3, 1, 1))
         self.register_buffer("map_sign", torch.tensor([-1.0, 1.0, 1.0]).view(1, 3, 1, 1), persistent=False)
         self.head = nn.Sequential(nn.Linear(len(gammas) + 2 * hidden, hidden), nn.SiLU(), nn.Linear(hidden, num_bins))
         # how far to trust the search at step t: most of training is at steps where x_t is
