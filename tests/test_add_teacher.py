@@ -22,7 +22,7 @@ from traced_rl.curriculum.add_teacher import (
     total_variation,
 )
 from traced_rl.curriculum.diffusion import Denoiser, LevelDiffusion, NoiseSchedule
-from traced_rl.curriculum.level_codec import NUM_CHANNELS
+from traced_rl.curriculum.level_codec import NUM_CHANNELS, encode_levels
 from traced_rl.envs.maze.level import MazeLevel
 
 from .recipes import recipe_exit_here, run_recipe_here
@@ -156,8 +156,9 @@ def _batch(done: list[list[int]], reward: list[list[float]]) -> TensorDict:
 
 def test_observe_trains_the_critic_on_each_levels_returns(generator_file):
     teacher = _teacher(generator_file, seed=1)
-    teacher.propose(3, 0)
+    levels, _ = teacher.propose(3, 0)
     x0 = teacher._x0.clone()
+    assert torch.equal(x0, encode_levels(levels))  # critic_rows="decoded": the levels the env builds, encoded
     # row 0: two episodes, returns 0.55 and 0.25; row 1: none complete; row 2: one, 0.9
     b = _batch([[0, 1, 0, 1], [0, 0, 0, 0], [0, 0, 1, 0]],
                [[0.0, 0.55, 0.0, 0.25], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.9, 0.0]])
@@ -196,7 +197,7 @@ def test_observe_logs_how_the_critic_ranks_the_new_levels(generator_file, sign):
     torch.manual_seed(0)
     teacher = ADDTeacher(load_generator(generator_file, domain="maze", size=SIZE), WallSumCritic(), guidance_weight=0.0,
                          max_walls=20, critic_capacity=8, critic_batch=4, critic_iterations=2,
-                         generator_digest=file_digest(generator_file), seed=0)
+                         generator_digest=file_digest(generator_file), seed=0, critic_rows="raw")
     for i in range(3):
         teacher.propose(4, i)
         rank = teacher._x0[:, 0].sum((-2, -1)).argsort().argsort().float()  # 0..3 by wall sum
@@ -253,7 +254,7 @@ def test_add_recipe_resumes_bit_for_bit(generator_file, tmp_path):
     assert sa["teacher"]["generator_digest"] == file_digest(generator_file)
 
 
-def test_a_run_from_before_add_critic_resumes_with_its_conv_critic(generator_file, tmp_path):
+def test_a_run_from_before_add_critic_resumes_with_its_conv_critic_and_raw_rows(generator_file, tmp_path):
     # a run stored before the key existed (no add.critic, no critic_kind) had the conv critic:
     # a plain resume rebuilds that one (MAZE_SCHEMA.legacy), not the newer default; asking for
     # the other critic is refused by name, before the run changes
@@ -263,6 +264,7 @@ def test_a_run_from_before_add_critic_resumes_with_its_conv_critic(generator_fil
     path = run / "checkpoint.pt"
     saved = torch.load(path, weights_only=False)
     del saved["config"]["add"]["critic"], saved["state"]["teacher"]["critic_kind"]
+    del saved["config"]["add"]["critic_rows"], saved["state"]["teacher"]["critic_rows"]
     torch.save(saved, path)
     before = path.read_bytes()
     code, err = recipe_exit_here("traced_maze", "updates=3", "add.critic=path", f"resume={run}")
@@ -271,6 +273,9 @@ def test_a_run_from_before_add_critic_resumes_with_its_conv_critic(generator_fil
     after = torch.load(path, weights_only=False)
     assert after["updates"] == 3 and after["state"]["teacher"]["critic_kind"] == "conv"
     assert after["config"]["add"]["critic"] == "conv"
+    assert after["config"]["add"]["critic_rows"] == after["state"]["teacher"]["critic_rows"] == "raw"
+    code, err = recipe_exit_here("traced_maze", "updates=4", "add.critic_rows=decoded", f"resume={run}")
+    assert code not in (None, 0) and "add.critic_rows=raw" in err
 
 
 def test_add_recipe_refuses_a_missing_or_mismatched_generator_before_any_work(generator_file, tmp_path):

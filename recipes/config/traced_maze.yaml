@@ -114,6 +114,7 @@ add:                  # ADD (algo=add, docs/curriculum.md): a pre-trained diffus
   critic_lr: 1.0e-3   # AdamW (official 3e-4, for its 128-channel UNet; the path critic learned in ~5k steps at 1e-3 offline: docs/curriculum.md)
   critic_weight_decay: 0.05  # (official 0.05)
   critic: path        # the critic's network: path (a learned soft search from the goal) or conv (2 convs, mean pool); the official is an encoder UNet
+  critic_rows: decoded  # what the critic's ring stores: decoded (the level the env built, encoded) or raw (the generator's sample, official)
 
 eval:
   interval: 250       # PPO updates between evaluations; 0 = off

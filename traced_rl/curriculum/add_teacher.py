@@ -170,6 +170,10 @@ def total_variation(a: torch.Tensor, b: torch.Tensor) -> float:
     return float((pa - pb).abs().sum() / 2)
 
 
+#: what ``ADDTeacher``'s critic ring may store for a played level (``add.critic_rows``)
+CRITIC_ROWS = ("decoded", "raw")
+
+
 # ---------------------------------------------------------------------------- the teacher
 class ADDTeacher:
     """ADD's levels: a fresh regret-guided sample for every batch, no level buffer.
@@ -186,15 +190,22 @@ class ADDTeacher:
         generator_digest: the generator file's SHA-256, kept in the state so that a resume
             with another file is refused.
         seed: the teacher's own generator (sampling noise, the critic's noise and draws).
+        critic_rows: what the critic's ring stores for each played level: ``"decoded"``, the
+            encoding of the level the env built (crisp +-1 marks), or ``"raw"``, the generator's
+            raw sample, as the official code does (faint agent and goal marks, which the critic
+            learned far worse from: docs/curriculum.md, ADD).
     """
 
     def __init__(self, diffusion: LevelDiffusion, critic: torch.nn.Module, *, guidance_weight: float = 5.0,
                  alpha: float = 0.15, max_walls: int | None = 59, return_key: NestedKey = ("next", "reward"),
                  critic_capacity: int = 1600, critic_batch: int = 128, critic_iterations: int = 5,
                  critic_lr: float = 3e-4, critic_weight_decay: float = 0.05, generator_digest: str | None = None,
-                 seed: int = 0):
+                 seed: int = 0, critic_rows: str = "decoded"):
         if guidance_weight < 0:
             raise ValueError(f"guidance_weight must be >= 0, got {guidance_weight}")
+        if critic_rows not in CRITIC_ROWS:
+            raise ValueError(f"critic_rows must be one of {CRITIC_ROWS}, got {critic_rows!r}")
+        self.critic_rows = critic_rows
         self.diffusion, self.critic = diffusion, critic
         self.trainer = CriticTrainer(critic, diffusion, capacity=critic_capacity, batch_size=critic_batch,
                                      iterations=critic_iterations, lr=critic_lr, weight_decay=critic_weight_decay)
@@ -202,14 +213,14 @@ class ADDTeacher:
         self.guidance_weight, self.max_walls, self.return_key = float(guidance_weight), max_walls, return_key
         self.generator_digest = generator_digest
         self.rng = torch.Generator().manual_seed(int(seed))
-        self._x0: torch.Tensor | None = None  # the raw samples of the proposed batch
+        self._x0: torch.Tensor | None = None  # the proposed batch's critic rows (critic_rows)
 
     def propose(self, n: int, updates: int) -> tuple[Any, dict[str, float]]:
         # weight 0: no critic gradient to compute (the unguided sampler, bit for bit)
         guidance = self.guidance if self.guidance_weight else None
         levels, repaired, x0 = sample_levels(self.diffusion, n, generator=self.rng, guidance=guidance,
                                              weight=self.guidance_weight, max_walls=self.max_walls)
-        self._x0 = x0
+        self._x0 = encode_levels(levels).to(x0) if self.critic_rows == "decoded" else x0
         with torch.no_grad():
             regret = self.guidance.regret(x0, torch.zeros(n, dtype=torch.int64))
         return levels, {"teacher/add_repaired": float(repaired.float().mean()),
@@ -254,7 +265,8 @@ class ADDTeacher:
         return {"critic": self.critic.state_dict(), "optimizer": t.optimizer.state_dict(),
                 "levels": t.levels, "targets": t.targets, "rows": t.rows, "next": t.next,
                 "rng": self.rng.get_state(), "x0": self._x0,
-                "generator_digest": self.generator_digest, "critic_kind": _critic_kind(self.critic)}
+                "generator_digest": self.generator_digest, "critic_kind": _critic_kind(self.critic),
+                "critic_rows": self.critic_rows}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         saved = state.get("generator_digest")
@@ -265,6 +277,10 @@ class ADDTeacher:
         if kind != mine:
             raise ValueError(f"this run's ADD critic is add.critic={kind}, this start builds add.critic={mine}: "
                              f"resume with add.critic={kind}")
+        rows = state.get("critic_rows", "raw")  # states before the key stored raw samples
+        if rows != self.critic_rows:
+            raise ValueError(f"this run's ADD critic rows are add.critic_rows={rows}, this start has "
+                             f"add.critic_rows={self.critic_rows}: resume with add.critic_rows={rows}")
         t = self.trainer
         self.critic.load_state_dict(state["critic"])
         t.optimizer.load_state_dict(state["optimizer"])

@@ -20,7 +20,7 @@ from traced_rl.agents import MazeAgent, MazeAgentConfig, make_maze_agent
 from traced_rl.agents.adversary import make_adversary_agent
 from traced_rl.agents.ppo import PPO, PPOConfig
 from traced_rl.curriculum.add import CRITICS, make_critic
-from traced_rl.curriculum.add_teacher import ADDTeacher, file_digest, load_generator
+from traced_rl.curriculum.add_teacher import CRITIC_ROWS, ADDTeacher, file_digest, load_generator
 from traced_rl.curriculum.loop import UEDLoop
 from traced_rl.curriculum.paired import PairedTeacher
 from traced_rl.envs.maze import (
@@ -159,8 +159,8 @@ MAZE_SCHEMA = Schema("maze", merge_keys(COMMON_KEYS, {
             "num_bins": POSITIVE_INT, "sample_steps": POSITIVE_INT, "max_walls": POSITIVE_INT,
             "critic_capacity": POSITIVE_INT, "critic_batch": POSITIVE_INT, "critic_iterations": POSITIVE_INT,
             "critic_lr": Key(float, min=0, min_open=True), "critic_weight_decay": Key(float, min=0),
-            "critic": Key(str, choices=tuple(CRITICS))},
-}), cross=(_across_keys,), legacy={"add.critic": "conv"})  # runs before the key had the conv critic
+            "critic": Key(str, choices=tuple(CRITICS)), "critic_rows": Key(str, choices=CRITIC_ROWS)},
+}), cross=(_across_keys,), legacy={"add.critic": "conv", "add.critic_rows": "raw"})  # what runs before the keys had
 
 
 def eval_suite(cfg: dict) -> dict:
@@ -235,7 +235,8 @@ def build_add_teacher(cfg: dict, seed: int) -> ADDTeacher:
                       max_walls=min(a["max_walls"], cfg["env"]["max_walls"] - 1), critic_capacity=a["critic_capacity"],
                       critic_batch=a["critic_batch"], critic_iterations=a["critic_iterations"],
                       critic_lr=a["critic_lr"], critic_weight_decay=a["critic_weight_decay"],
-                      generator_digest=file_digest(a["generator"]), seed=seed)
+                      generator_digest=file_digest(a["generator"]), seed=seed,
+                      critic_rows=a.get("critic_rows", MAZE_SCHEMA.legacy["add.critic_rows"]))
 
 
 def build_maze_run(cfg: dict) -> MazeRun:
