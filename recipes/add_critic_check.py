@@ -43,7 +43,7 @@ from traced_rl.curriculum.add import (
     two_hot_returns,
 )
 from traced_rl.curriculum.add_teacher import level_statistics, load_generator
-from traced_rl.curriculum.level_codec import NUM_CHANNELS, encode_levels
+from traced_rl.curriculum.level_codec import NUM_CHANNELS, decode_levels, encode_levels
 from traced_rl.envs.maze.generators import ClutterGenerator
 
 GENERATOR = Path(__file__).parent / "generators" / "maze15.pt"
@@ -145,7 +145,6 @@ def main(argv: list[str] | None = None) -> int:
         n = x0.shape[0] - args.held_out
         test_x, test_t = x0[n:], targets[n:]
         test_mean = bins_mean(test_t)
-        from traced_rl.curriculum.level_codec import decode_levels
         s = level_statistics(decode_levels(test_x, max_walls=59)[0])
         test_path = torch.where(s["solvable"], s["path"], 1000).float()
         train_x, train_t = x0[:n], targets[:n]

@@ -119,7 +119,7 @@ class PathCritic(nn.Module):
         if len(map_scale) != 3 or min(map_scale) <= 0:
             raise ValueError(f"map_scale must be 3 positive scales (free, goal, agent), got {map_scale}")
         self.num_bins, self.time_dim, self.iterations = num_bins, time_dim, iterations
-        self.register_buffer("gammas", torch.tensor(gammas).view(1, -1, 1, 1), persistent=False)
+        self.register_buffer("gammas", torch.tensor(gammas), persistent=False)
         self.time_mlp = nn.Sequential(nn.Linear(time_dim, hidden), nn.SiLU(), nn.Linear(hidden, hidden))
         self.conv1 = nn.Conv2d(channels, hidden, 3, padding=1)
         self.conv2 = nn.Conv2d(hidden, hidden, 3, padding=1)
@@ -151,7 +151,7 @@ class PathCritic(nn.Module):
         free = torch.sigmoid(m[:, :1])  # [B, 1, h, w]
         goal = torch.softmax(m[:, 1].flatten(1), -1).view_as(free)
         agent = torch.softmax(m[:, 2].flatten(1), -1).view_as(free)
-        values = discounted_walks(free, goal, agent, self.gammas.flatten(), self.iterations)
+        values = discounted_walks(free, goal, agent, self.gammas, self.iterations)
         return values, h.mean((-2, -1)), temb
 
     def forward(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:

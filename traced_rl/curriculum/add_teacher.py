@@ -273,14 +273,13 @@ class ADDTeacher:
         if saved is not None and self.generator_digest is not None and saved != self.generator_digest:
             raise ValueError(f"this run was trained with an ADD generator of SHA-256 {saved[:12]}..., the file given "
                              f"now has {self.generator_digest[:12]}...: resume with the run's own generator file")
-        kind, mine = state.get("critic_kind", "conv"), _critic_kind(self.critic)  # states before the key: conv
-        if kind != mine:
-            raise ValueError(f"this run's ADD critic is add.critic={kind}, this start builds add.critic={mine}: "
-                             f"resume with add.critic={kind}")
-        rows = state.get("critic_rows", "raw")  # states before the key stored raw samples
-        if rows != self.critic_rows:
-            raise ValueError(f"this run's ADD critic rows are add.critic_rows={rows}, this start has "
-                             f"add.critic_rows={self.critic_rows}: resume with add.critic_rows={rows}")
+        # (state key, this start's value, what states from before the key had, the config key)
+        for key, mine, before, option in (("critic_kind", _critic_kind(self.critic), "conv", "add.critic"),
+                                          ("critic_rows", self.critic_rows, "raw", "add.critic_rows")):
+            had = state.get(key, before)
+            if had != mine:
+                raise ValueError(f"this run has {option}={had}, this start {option}={mine}: "
+                                 f"resume with {option}={had}")
         t = self.trainer
         self.critic.load_state_dict(state["critic"])
         t.optimizer.load_state_dict(state["optimizer"])
