@@ -194,10 +194,10 @@ def test_help_lists_the_schemas_algorithms_presets_and_every_key_with_its_defaul
     allowed = schema.key("algo").choices
     for algo in allowed:  # one line each, as the loop's spec says it
         assert any(line.split(maxsplit=1) == [algo, ALGORITHMS[algo].summary] for line in lines), algo
-    expected = list(ALGORITHMS) if name == "traced_maze" else [a for a in ALGORITHMS if a not in ("sfl", "paired", "add")]
+    expected = list(ALGORITHMS) if name == "traced_maze" else [a for a in ALGORITHMS if a not in ("sfl", "paired")]
     assert list(allowed) == expected
     if name == "traced_bipedal":
-        assert "  sfl, paired, add: not in this recipe; sfl: maze only for now" in page
+        assert "  sfl, paired: not in this recipe; sfl: maze only for now" in page
     for preset in PRESETS:
         assert any(line.split(maxsplit=1) == [preset, PRESET_SUMMARIES[preset]] for line in lines), preset
     table = columns(page)

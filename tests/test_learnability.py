@@ -141,7 +141,7 @@ def test_sfl_is_maze_only_and_checks_its_keys():
     # not among the algo choices of the BipedalWalker schema (so not in its --help), and why
     (problem,) = BIPEDAL_SCHEMA.check(recipe_config("traced_bipedal", "algo=sfl"))
     assert problem.startswith("algo='sfl': must be one of 'dr', 'plr', 'accel', 'accel_atpl', 'traced_no_atpl', "
-                              "'traced', 'accel_cenie' (sfl: maze only for now (BipedalWalker's success, return > "
+                              "'traced', 'accel_cenie', 'add' (sfl: maze only for now (BipedalWalker's success, return > "
                               "230, is rare"), problem
     problems = MAZE_SCHEMA.check(recipe_config("traced_maze", "algo=sfl", "sfl.keep=2000"))
     assert problems == ["sfl.keep=2000: must be <= sfl.pool (1024), the levels scored per refresh"]

@@ -1,8 +1,8 @@
 # TRACED and its baselines on BipedalWalker: the paper's hyperparameters are the defaults
 # (spec §0, bipedal column; paper appendix, hyperparameter table).
 # python recipes/traced_bipedal.py algo=accel updates=200 seed=3
-algo: traced          # dr | plr | accel | accel_atpl | traced_no_atpl | traced | accel_cenie (sfl and paired:
-                      # maze only; one line each: python recipes/traced_bipedal.py --help)
+algo: traced          # dr | plr | accel | accel_atpl | traced_no_atpl | traced | accel_cenie | add (sfl and
+                      # paired: maze only; one line each: python recipes/traced_bipedal.py --help)
 preset: reference     # reference (the official code, which produced the paper's published numbers) |
                       # paper (the paper's text, Alg. 1): the level buffer's switches (docs/curriculum.md)
                       # and every null below follow the official code or the paper
@@ -86,6 +86,23 @@ novelty:              # CENIE (algo=accel_cenie, docs/scores.md): a GMM of the s
   reg_covar: 0.01     # added to the covariances' diagonal
   window: 32          # replayed levels whose pairs make the coverage
   pairs_per_level: 128  # pairs kept per replayed level (a random draw)
+
+add:                  # ADD (algo=add, docs/curriculum.md): a pre-trained diffusion generator over the 8 terrain
+                      # parameters, guided by a critic's regret; the official BipedalWalker config's values
+  generator: null     # the generator file (recipes/generators/bipedal.pt, or python -m traced_rl.curriculum.add_teacher
+                      # pretrain --domain bipedal); algo=add needs one
+  guidance_weight: 25.0  # the regret gradient's weight ω (official 25.0; 0: the pre-trained distribution)
+  alpha: 0.15         # the critic's regret: mean of the best alpha of returns minus the mean (official 0.15)
+  num_bins: 100       # the critic's return bins over [0, 300) (official 100; lower returns fall in the first)
+  sample_steps: 200   # DDIM steps per batch (official ddim200)
+  critic_capacity: 800  # (level, return distribution) rows the critic learns from (official 800)
+  critic_batch: 128   # rows per critic step (official 128)
+  critic_iterations: 10  # critic steps per PPO update, once its rows are full (official 10)
+  critic_lr: 3.0e-4   # AdamW (official 3e-4)
+  critic_weight_decay: 0.05  # (official 0.05)
+  critic: mlp         # the critic's network: an MLP over the parameters (official: 4 layers of 128)
+  critic_rows: decoded  # what the critic's ring stores: decoded (the level the env built, encoded) or raw
+                      # (the generator's sample, official); the same up to the clip and the stair-steps rounding
 
 eval:
   interval: 100       # PPO updates between evaluations (the official test_interval); 0 = off

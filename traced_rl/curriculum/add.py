@@ -4,6 +4,8 @@
   over ``num_bins`` return bins (100 over ``[0, 1)`` in the official maze config).
 * :class:`PathCritic`: the same map through a learned soft breadth-first search from the goal,
   so the path length from the agent, which a few convolutions cannot see, is one of its features.
+* :class:`VectorCritic`: a time-conditioned MLP over a flat level vector (BipedalWalker's 8
+  terrain parameters; the official code's critic there is such an MLP, 128 wide).
 * :data:`CRITICS` and :func:`make_critic`: the critics by name (``add.critic``).
 * :func:`two_hot_returns`: a level's episodic returns as the soft categorical target.
 * :func:`cvar_regret`: the official ``cvar-mean`` metric, the mean of the best ``alpha`` of the
@@ -11,7 +13,8 @@
 * :class:`CriticTrainer`: the ring buffer of (level, target) rows and the cross-entropy
   updates on noised levels (no update until the buffer holds ``min_rows``).
 * :class:`RegretGuidance` and :func:`sample_levels`: the gradient of the summed regret at the
-  noisy sample, fed to :meth:`LevelDiffusion.sample`, then decoding (repair, never reject).
+  noisy sample, fed to :meth:`LevelDiffusion.sample`, then decoding by the domain's codec
+  (:mod:`~traced_rl.curriculum.add_codecs`: repair, never reject).
 
 Facts and their sources: docs/curriculum.md, "ADD".
 """
@@ -21,16 +24,16 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from traced_rl.curriculum.add_codecs import LevelCodec, MazeCodec
 from traced_rl.curriculum.diffusion import LevelDiffusion, timestep_embedding
 from traced_rl.curriculum.level_codec import CHANNEL_AGENT as _AGENT
 from traced_rl.curriculum.level_codec import CHANNEL_GOAL as _GOAL
 from traced_rl.curriculum.level_codec import CHANNEL_WALL as _WALL
-from traced_rl.curriculum.level_codec import decode_levels
-from traced_rl.envs.maze.level import MazeLevel
 
 __all__ = [
     "ReturnCritic",
     "PathCritic",
+    "VectorCritic",
     "discounted_walks",
     "CRITICS",
     "make_critic",
@@ -163,14 +166,55 @@ class PathCritic(nn.Module):
         return self.head(torch.cat([path, pooled, temb], -1))
 
 
-CRITICS: dict[str, type[nn.Module]] = {"conv": ReturnCritic, "path": PathCritic}
+class VectorCritic(nn.Module):
+    """Logits ``float[B, num_bins]`` of the student's return on a noisy level vector ``x_t`` at step ``t``.
+
+    ``depth`` SiLU layers of ``hidden`` units over the flattened level, each adding its own
+    projection of the time embedding, then a linear head: the shape of the official
+    BipedalWalker critic (4 layers of 128).
+    """
+
+    def __init__(self, dim: int, num_bins: int = 100, hidden: int = 128, depth: int = 4, time_dim: int = 64):
+        super().__init__()
+        if dim < 1 or depth < 1:
+            raise ValueError(f"need dim >= 1 and depth >= 1, got dim {dim}, depth {depth}")
+        self.num_bins, self.time_dim = num_bins, time_dim
+        self.time_mlp = nn.Sequential(nn.Linear(time_dim, hidden), nn.SiLU())
+        self.layers = nn.ModuleList(nn.Linear(dim if i == 0 else hidden, hidden) for i in range(depth))
+        self.time_proj = nn.ModuleList(nn.Linear(hidden, hidden) for _ in range(depth))
+        self.head = nn.Linear(hidden, num_bins)
+        self.act = nn.SiLU()
+
+    def forward(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """``x``: ``float[B, *shape]`` (flattened), ``t``: ``int64[B]`` -> logits ``float[B, num_bins]``."""
+        temb = self.time_mlp(timestep_embedding(t, self.time_dim))
+        h = x.flatten(1)
+        for layer, proj in zip(self.layers, self.time_proj, strict=True):
+            h = self.act(layer(h) + proj(temb))
+        return self.head(h)
 
 
-def make_critic(name: str, channels: int, num_bins: int) -> nn.Module:
-    """The critic ``name`` (a key of :data:`CRITICS`) for ``channels``-channel levels and ``num_bins`` bins."""
+CRITICS: dict[str, type[nn.Module]] = {"conv": ReturnCritic, "path": PathCritic, "mlp": VectorCritic}
+#: the critics that read ``[C, h, w]`` maze images (the rest take any shape, flattened)
+IMAGE_CRITICS = ("conv", "path")
+
+
+def make_critic(name: str, shape: int | tuple[int, ...], num_bins: int) -> nn.Module:
+    """The critic ``name`` (a key of :data:`CRITICS`) for level tensors of ``shape`` (one
+    sample's; an ``int`` is a channel count) and ``num_bins`` bins."""
     if name not in CRITICS:
         raise ValueError(f"add.critic: unknown critic {name!r}; known: {sorted(CRITICS)}")
-    return CRITICS[name](channels, num_bins=num_bins)
+    channels_only = isinstance(shape, int)
+    shape = (shape,) if channels_only else tuple(shape)
+    if name in IMAGE_CRITICS:
+        if not channels_only and len(shape) != 3:
+            raise ValueError(f"add.critic={name} reads [C, h, w] maze images; this domain's levels are "
+                             f"{list(shape)} vectors: use add.critic=mlp")
+        return CRITICS[name](shape[0], num_bins=num_bins)
+    dim = 1
+    for n in shape:
+        dim *= n
+    return VectorCritic(dim, num_bins=num_bins)
 
 
 def two_hot_returns(
@@ -356,15 +400,22 @@ def sample_levels(
     guidance: RegretGuidance | None = None,
     weight: float = 0.0,
     max_walls: int | None = None,
-) -> tuple[MazeLevel, torch.Tensor, torch.Tensor]:
+    codec: LevelCodec | None = None,
+):
     """``n`` fresh levels from the (guided) diffusion model.
 
+    Args:
+        codec: decodes the samples (:mod:`~traced_rl.curriculum.add_codecs`); ``None``: the
+            maze's, with ``max_walls``. Whatever it draws (BipedalWalker's terrain seeds) comes
+            from ``generator`` after the sampling noise.
+
     Returns:
-        ``(levels, repaired, x0)``: ``MazeLevel[n]`` (always valid: decoding repairs, see
+        ``(levels, repaired, x0)``: ``n`` levels (always valid: decoding repairs, see
         :func:`~traced_rl.curriculum.level_codec.decode_levels`), ``bool[n]`` the repaired
-        ones, and the raw samples ``float[n, C, h, w]`` (what the critic's buffer stores, as
-        the official code does).
+        ones, and the raw samples ``float[n, *shape]`` (what the official critic's buffer stores).
     """
+    if codec is None:
+        codec = MazeCodec(diffusion.shape[-1] + 2, max_walls)
     x0 = diffusion.sample(n, generator=generator, guidance=guidance, weight=weight)
-    levels, repaired = decode_levels(x0, max_walls=max_walls)
+    levels, repaired = codec.decode(x0, generator)
     return levels, repaired, x0

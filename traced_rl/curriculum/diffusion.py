@@ -6,9 +6,10 @@ Guidance enters as a score correction: the predicted noise becomes
 ``eps - sqrt(1 - alpha_bar_t) * weight * grad``, where ``grad`` is the gradient of what the
 sampler should increase (ADD: the critic's regret) at the noisy sample.
 
-This module knows nothing about mazes or critics: it works on ``float[B, C, h, w]`` tensors in
-``[-1, 1]`` (:mod:`traced_rl.curriculum.level_codec` makes them) and takes the guidance as a
-callable.
+This module knows nothing about mazes, terrains or critics: it works on ``float[B, *shape]``
+tensors in ``[-1, 1]`` (:mod:`traced_rl.curriculum.add_codecs` makes them: ``[B, C, h, w]`` maze
+images for :class:`Denoiser`, ``[B, D]`` parameter vectors for :class:`VectorDenoiser`) and takes
+the guidance as a callable.
 """
 
 from __future__ import annotations
@@ -19,9 +20,9 @@ from collections.abc import Callable
 import torch
 from torch import nn
 
-__all__ = ["NoiseSchedule", "Denoiser", "LevelDiffusion", "timestep_embedding"]
+__all__ = ["NoiseSchedule", "Denoiser", "VectorDenoiser", "LevelDiffusion", "timestep_embedding"]
 
-# (x_t float[B, C, h, w], t int64[B]) -> d(objective summed over the batch)/d x_t, same shape as x_t
+# (x_t float[B, *shape], t int64[B]) -> d(objective summed over the batch)/d x_t, same shape as x_t
 Guidance = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 
@@ -112,11 +113,40 @@ class Denoiser(nn.Module):
         return self.out(h)
 
 
+class VectorDenoiser(nn.Module):
+    """A small time-conditioned MLP predicting the noise of parameter vectors, ``[B, D] -> [B, D]``.
+
+    ``depth`` SiLU layers of ``hidden`` units, each adding its own projection of the time
+    embedding (the official BipedalWalker generator is such an MLP over the 8 terrain
+    parameters, 256 units wide), residual from the second layer on; a linear output layer.
+    """
+
+    def __init__(self, dim: int, hidden: int = 128, depth: int = 3, time_dim: int = 64):
+        super().__init__()
+        if depth < 1 or dim < 1:
+            raise ValueError(f"need dim >= 1 and depth >= 1, got dim {dim}, depth {depth}")
+        self.dim, self.hidden, self.time_dim = dim, hidden, time_dim
+        self.time_mlp = nn.Sequential(nn.Linear(time_dim, hidden), nn.SiLU())
+        self.inp = nn.Linear(dim, hidden)
+        self.layers = nn.ModuleList(nn.Linear(hidden, hidden) for _ in range(depth - 1))
+        self.time_proj = nn.ModuleList(nn.Linear(hidden, hidden) for _ in range(depth))
+        self.out = nn.Linear(hidden, dim)
+        self.act = nn.SiLU()
+
+    def forward(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """``x``: ``float[B, D]``, ``t``: ``int64[B]`` -> predicted noise ``float[B, D]``."""
+        temb = self.time_mlp(timestep_embedding(t, self.time_dim))
+        h = self.act(self.inp(x) + self.time_proj[0](temb))
+        for layer, proj in zip(self.layers, self.time_proj[1:], strict=True):
+            h = h + self.act(layer(h) + proj(temb))
+        return self.out(h)
+
+
 class LevelDiffusion(nn.Module):
     """A denoiser and its schedule: the training loss and the (guided) DDIM sampler.
 
     Args:
-        shape: ``(C, h, w)`` of one sample.
+        shape: one sample's shape, ``(C, h, w)`` (maze images) or ``(D,)`` (parameter vectors).
         schedule: the forward process (default: 1000 linear steps).
         denoiser: predicts the noise (default: :class:`Denoiser` on ``C`` channels).
         sample_steps: DDIM steps when sampling (the official maze config uses 50).
@@ -124,7 +154,7 @@ class LevelDiffusion(nn.Module):
 
     def __init__(
         self,
-        shape: tuple[int, int, int],
+        shape: tuple[int, ...],
         schedule: NoiseSchedule | None = None,
         denoiser: nn.Module | None = None,
         sample_steps: int = 50,
@@ -132,7 +162,9 @@ class LevelDiffusion(nn.Module):
         super().__init__()
         self.shape = tuple(shape)
         self.schedule = NoiseSchedule() if schedule is None else schedule
-        self.denoiser = Denoiser(shape[0]) if denoiser is None else denoiser
+        if denoiser is None:
+            denoiser = Denoiser(shape[0]) if len(shape) == 3 else VectorDenoiser(shape[0])
+        self.denoiser = denoiser
         self.sample_steps = sample_steps
         self.schedule.ddim_steps(sample_steps)  # validates
 
@@ -140,7 +172,7 @@ class LevelDiffusion(nn.Module):
         """Mean squared error of the predicted noise at uniform random timesteps (a scalar).
 
         Args:
-            x0: ``float[B, C, h, w]`` clean samples in ``[-1, 1]``.
+            x0: ``float[B, *shape]`` clean samples in ``[-1, 1]``.
             generator: draws the timesteps and the noise.
         """
         b = x0.shape[0]
@@ -166,7 +198,7 @@ class LevelDiffusion(nn.Module):
         ``x_prev = sqrt(ab_prev) x0 + sqrt(1 - ab_prev) eps`` (``ab_prev = 1`` after the last step).
 
         Returns:
-            ``float[n, C, h, w]``; only the initial noise uses ``generator``, so a guided and an
+            ``float[n, *shape]``; only the initial noise uses ``generator``, so a guided and an
             unguided call with the same seed start from the same noise.
         """
         x = torch.randn((n, *self.shape), generator=generator, device=device)

@@ -37,6 +37,9 @@ from torchrl.envs import TransformedEnv
 from traced_rl.agents.bipedal import BipedalAgent, BipedalAgentConfig, make_bipedal_agent
 from traced_rl.agents.ppo import BIPEDAL_PPO
 from traced_rl.curriculum import LevelBuffer
+from traced_rl.curriculum.add import make_critic
+from traced_rl.curriculum.add_codecs import BipedalCodec
+from traced_rl.curriculum.add_teacher import CRITIC_ROWS, ADDTeacher, file_digest, load_generator
 from traced_rl.curriculum.loop import ALGORITHMS, UEDLoop
 from traced_rl.envs.bipedal import (
     ACTION_DIM,
@@ -69,6 +72,7 @@ if TYPE_CHECKING:  # Ray is imported only when env.backend=ray builds its env
     from traced_rl.envs.bipedal.ray_env import RayBipedalEnv
 
 __all__ = ["BipedalRun", "BIPEDAL_SCHEMA", "BIPEDAL_ALGORITHMS", "PRESET_DEFAULTS", "GENERATORS", "resolve_preset", "build_bipedal_agent", "build_bipedal_run",
+           "build_bipedal_add_teacher",
            "band_proportions", "eval_suite"]
 
 #: what ``preset`` decides outside the level buffer (a ``null`` in the config takes these)
@@ -156,6 +160,21 @@ def _across_keys(cfg: dict) -> list[str]:
     if cfg["loss"]["minibatches"] > steps:
         problems.append(f"loss.minibatches={cfg['loss']['minibatches']}: must be <= the steps of a rollout "
                         f"(collector.num_envs x collector.rollout_length = {steps})")
+    a = cfg.get("add") or {}
+    if cfg.get("algo") == "add":  # the generator file is checked before any work (issue 40)
+        if a.get("generator") is None:
+            problems.append("add.generator: algo=add needs a pre-trained generator file (the committed "
+                            "recipes/generators/bipedal.pt, or python -m traced_rl.curriculum.add_teacher pretrain "
+                            "--domain bipedal --out <file>; docs/curriculum.md, ADD)")
+        else:
+            try:
+                load_generator(a["generator"], domain="bipedal")
+            except (FileNotFoundError, ValueError) as err:
+                problems.append(f"add.generator={a['generator']}: {err}")
+        if isinstance(a.get("critic_batch"), int) and isinstance(a.get("critic_capacity"), int) \
+                and a["critic_batch"] > a["critic_capacity"]:
+            problems.append(f"add.critic_batch={a['critic_batch']}: must be <= add.critic_capacity "
+                            f"({a['critic_capacity']})")
     if cfg["eval"]["terrains"] is not None:
         try:
             eval_suite(cfg)
@@ -171,7 +190,6 @@ MAZE_ONLY = {
     "sfl": "sfl: maze only for now (BipedalWalker's success, return > 230, is rare for a young student and each "
            "episode is up to 2000 steps)",
     "paired": "paired: maze only (its adversary builds maze levels)",
-    "add": "add: maze only for now (its generator and level codec are the maze's)",
 }
 BIPEDAL_ALGORITHMS = tuple(a for a in ALGORITHMS if a not in MAZE_ONLY)
 
@@ -189,6 +207,12 @@ BIPEDAL_SCHEMA = Schema("bipedal", merge_keys(COMMON_KEYS, {
              "terrains": Key(list, item=Key(str), null="all six"),
              "protocol": Key(str, choices=("slots", "official")),
              "workers": POSITIVE_INT},
+    "add": {"generator": Key(str, null="none: algo=add refuses to start without one"),
+            "guidance_weight": Key(float, min=0), "alpha": Key(float, min=0, max=1, min_open=True),
+            "num_bins": POSITIVE_INT, "sample_steps": POSITIVE_INT,
+            "critic_capacity": POSITIVE_INT, "critic_batch": POSITIVE_INT, "critic_iterations": POSITIVE_INT,
+            "critic_lr": Key(float, min=0, min_open=True), "critic_weight_decay": Key(float, min=0),
+            "critic": Key(str, choices=("mlp",)), "critic_rows": Key(str, choices=CRITIC_ROWS)},
 }), cross=(_across_keys,))
 
 
@@ -209,6 +233,20 @@ def build_bipedal_agent(cfg: dict) -> BipedalAgent:
     initial weights come from the global torch RNG."""
     return make_bipedal_agent(BipedalAgentConfig(obs_dim=OBS_DIM, action_dim=ACTION_DIM,
                                                  hidden=tuple(cfg["agent"]["hidden"])), device=cfg["device"])
+
+
+def build_bipedal_add_teacher(cfg: dict, seed: int, return_key) -> ADDTeacher:
+    """ADD's teacher over the 8 terrain parameters: the generator file of ``add.generator``
+    (checked by the schema), a fresh MLP critic (its init from the global torch RNG), returns
+    (``return_key``, unscaled) binned over ``[0, 300]``, the official BipedalWalker ``add.*``."""
+    a = cfg["add"]
+    diffusion = load_generator(a["generator"], domain="bipedal", sample_steps=a["sample_steps"])
+    critic = make_critic(a["critic"], diffusion.shape, a["num_bins"])
+    return ADDTeacher(diffusion, critic, guidance_weight=a["guidance_weight"], alpha=a["alpha"],
+                      return_key=return_key, critic_capacity=a["critic_capacity"], critic_batch=a["critic_batch"],
+                      critic_iterations=a["critic_iterations"], critic_lr=a["critic_lr"],
+                      critic_weight_decay=a["critic_weight_decay"], generator_digest=file_digest(a["generator"]),
+                      seed=seed, critic_rows=a["critic_rows"], codec=BipedalCodec())
 
 
 def build_bipedal_run(cfg: dict) -> BipedalRun:
@@ -234,6 +272,8 @@ def build_bipedal_run(cfg: dict) -> BipedalRun:
     regret = make_regret(cfg, spec, lambda: VectorTransitionModel(OBS_DIM, ACTION_DIM).to(device),
                          obs_key="observation", novelty=novelty)
     scaling = ReturnScaling() if e["return_scaling"] else None
+    return_key = ("next", scaling.raw_key) if scaling is not None else ("next", "reward")
+    teacher = build_bipedal_add_teacher(cfg, seed + 7, return_key) if spec.teacher == "diffusion" else None
     # the env last: whatever can reject the config has run before any walker or worker exists
     env = TransformedEnv(_make_env(cfg, seed, device))
     if scaling is not None:
@@ -243,9 +283,8 @@ def build_bipedal_run(cfg: dict) -> BipedalRun:
     fused = c.get("fused", True) and e["workers"] == 0 and torch.device(device).type == "cpu"
     loop = UEDLoop(env, agent.actor, ppo, algo=algo, generator=generator, editor=editor, buffer=buffer,
                    regret=regret, rollout_length=c["rollout_length"], num_parents=lb["num_parents"],
-                   return_key=("next", scaling.raw_key) if scaling is not None else ("next", "reward"),
-                   solved_threshold=SOLVED_THRESHOLD, buffer_metrics=band_proportions,
-                   replay_draws=replay_draws(buffer),
+                   return_key=return_key, solved_threshold=SOLVED_THRESHOLD, buffer_metrics=band_proportions,
+                   replay_draws=replay_draws(buffer), teacher=teacher,
                    defer_admissions=lb.get("defer_admissions", False), rollout=BipedalRollout(env, agent) if fused else None)
     return BipedalRun(dict(cfg), env, agent, ppo, generator, editor, buffer, regret, loop, scaling)
 

@@ -230,7 +230,7 @@ def build_add_teacher(cfg: dict, seed: int) -> ADDTeacher:
     critic (its init from the global torch RNG) and the official maze settings (``add.*``)."""
     a = cfg["add"]
     diffusion = load_generator(a["generator"], domain="maze", size=cfg["env"]["size"], sample_steps=a["sample_steps"])
-    critic = make_critic(a.get("critic", MAZE_SCHEMA.legacy["add.critic"]), diffusion.shape[0], a["num_bins"])
+    critic = make_critic(a.get("critic", MAZE_SCHEMA.legacy["add.critic"]), diffusion.shape, a["num_bins"])
     return ADDTeacher(diffusion, critic, guidance_weight=a["guidance_weight"], alpha=a["alpha"],
                       max_walls=min(a["max_walls"], cfg["env"]["max_walls"] - 1), critic_capacity=a["critic_capacity"],
                       critic_batch=a["critic_batch"], critic_iterations=a["critic_iterations"],
