@@ -28,7 +28,7 @@ from traced_rl.curriculum.add_teacher import (
 )
 from traced_rl.curriculum.diffusion import LevelDiffusion, NoiseSchedule, VectorDenoiser
 from traced_rl.envs.bipedal.generators import FullGenerator
-from traced_rl.envs.bipedal.level import FULL_HIGH, FULL_LOW, NUM_PARAMS, BipedalLevel
+from traced_rl.envs.bipedal.level import FULL_HIGH, FULL_LOW, NUM_PARAMS, PARAM_NAMES, BipedalLevel
 
 from .recipes import assert_fails_before_any_work, run_recipe_here
 from .test_bipedal_recipe import TINY
@@ -267,3 +267,19 @@ def test_bipedal_add_refuses_a_missing_or_maze_generator_before_any_work(tmp_pat
     save_generator(maze, LevelDiffusion((5, 7, 7), NoiseSchedule(100)), domain="maze", size=9)
     assert_fails_before_any_work("traced_bipedal", *TINY_ADD, f"add.generator={maze}",
                                  message="is for domain 'maze', size 9", run_dir=tmp_path / "maze")
+
+
+def test_pretrain_and_inspect_on_the_command_line(tmp_path, capsys):
+    from traced_rl.curriculum.add_teacher import main
+
+    out = tmp_path / "bw.pt"
+    main(["pretrain", "--domain", "bipedal", "--out", str(out), "--steps", "20", "--batch", "64", "--hidden", "16",
+          "--depth", "2", "--threads", "1"])
+    loaded = load_generator(out, domain="bipedal")
+    assert loaded.sample_steps == 200 and loaded.denoiser.hidden == 16  # the official ddim200; the sizes given
+    main(["inspect", str(out), "--samples", "64", "--sample-steps", "5", "--threads", "1"])
+    page = capsys.readouterr().out
+    assert "sampled 64 levels" in page and "(5 DDIM steps" in page
+    rows = [line for line in page.splitlines() if line.startswith("| ") and not line.startswith("| parameter")]
+    assert [r.split(" | ")[0][2:] for r in rows] == list(PARAM_NAMES)
+    assert "generator bands: Easy" in page and "DR bands: Easy" in page

@@ -162,7 +162,8 @@ def pretrain_generator(size: int = 15, *, max_walls: int = 60, steps: int = 6000
     else:
         gen = FullGenerator(seed=seed + 1)
         denoiser = VectorDenoiser(codec.shape[0], hidden=hidden, depth=depth)
-    diffusion = LevelDiffusion(codec.shape, denoiser=denoiser)
+    # the official samplers' respacing: ddim50 for the maze, ddim200 for BipedalWalker
+    diffusion = LevelDiffusion(codec.shape, denoiser=denoiser, sample_steps=50 if domain == "maze" else 200)
     opt = torch.optim.AdamW(diffusion.parameters(), lr=lr, weight_decay=0.0)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
     g = torch.Generator().manual_seed(seed + 2)
@@ -416,7 +417,7 @@ def _mean_p10_p90_2(x: torch.Tensor) -> str:
 def _inspect(args: argparse.Namespace) -> None:
     torch.set_num_threads(args.threads)
     obj = _read_generator(args.file)
-    diffusion = load_generator(args.file, domain=obj["domain"], size=obj["size"])
+    diffusion = load_generator(args.file, domain=obj["domain"], size=obj["size"], sample_steps=args.sample_steps)
     if obj["domain"] == "bipedal":
         return _inspect_bipedal(args, diffusion, obj)
     size = obj["size"]
@@ -465,6 +466,7 @@ def main(argv: list[str] | None = None) -> None:
     i.add_argument("file", type=Path)
     i.add_argument("--samples", type=int, default=1000)
     i.add_argument("--seed", type=int, default=0)
+    i.add_argument("--sample-steps", type=int, default=None, help="DDIM steps (default: the file's)")
     i.add_argument("--threads", type=int, default=2)
     args = parser.parse_args(argv)
     try:
