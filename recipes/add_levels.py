@@ -87,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
         g = torch.Generator().manual_seed(args.seed)
         levels, repaired, x0 = sample_levels(teacher.diffusion, args.samples, generator=g,
                                              guidance=teacher.guidance if w else None, weight=w,
-                                             max_walls=teacher.max_walls)
+                                             codec=teacher.codec)
         solved, _ = evaluate(levels, args.seed)
         print(summary(f"ADD, ω = {w:g}", levels, x0, repaired, teacher, solved) +
               f" {time.perf_counter() - start:.0f} |", flush=True)
