@@ -138,7 +138,7 @@ def test_paired_is_maze_only():
 
     (problem,) = BIPEDAL_SCHEMA.check(recipe_config("traced_bipedal", "algo=paired"))
     assert problem.startswith("algo='paired': must be one of 'dr', 'plr', 'accel', 'accel_atpl', 'traced_no_atpl', "
-                              "'traced', 'accel_cenie' ("), problem
+                              "'traced', 'accel_cenie', 'add' ("), problem
     assert "paired: maze only (its adversary builds maze levels)" in problem
 
 
