@@ -1,0 +1,7 @@
+- algo=add
+- seed=0
+- add.generator=recipes/generators/maze15.pt
+- resume=auto
+- checkpoint.interval=250
+- updates=1000
+- time_limit_minutes=75
