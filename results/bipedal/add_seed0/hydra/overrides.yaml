@@ -1,0 +1,7 @@
+- algo=add
+- seed=0
+- add.generator=recipes/generators/bipedal.pt
+- resume=auto
+- checkpoint.interval=250
+- updates=10000
+- time_limit_minutes=27
