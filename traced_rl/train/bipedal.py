@@ -59,6 +59,7 @@ from traced_rl.scoring import VectorTransitionModel
 from traced_rl.train import common
 from traced_rl.train.common import (
     UEDRun,
+    add_problems,
     algorithm_spec,
     make_level_buffer,
     make_novelty,
@@ -160,21 +161,8 @@ def _across_keys(cfg: dict) -> list[str]:
     if cfg["loss"]["minibatches"] > steps:
         problems.append(f"loss.minibatches={cfg['loss']['minibatches']}: must be <= the steps of a rollout "
                         f"(collector.num_envs x collector.rollout_length = {steps})")
-    a = cfg.get("add") or {}
-    if cfg.get("algo") == "add":  # the generator file is checked before any work (issue 40)
-        if a.get("generator") is None:
-            problems.append("add.generator: algo=add needs a pre-trained generator file (the committed "
-                            "recipes/generators/bipedal.pt, or python -m traced_rl.curriculum.add_teacher pretrain "
-                            "--domain bipedal --out <file>; docs/curriculum.md, ADD)")
-        else:
-            try:
-                load_generator(a["generator"], domain="bipedal")
-            except (FileNotFoundError, ValueError) as err:
-                problems.append(f"add.generator={a['generator']}: {err}")
-        if isinstance(a.get("critic_batch"), int) and isinstance(a.get("critic_capacity"), int) \
-                and a["critic_batch"] > a["critic_capacity"]:
-            problems.append(f"add.critic_batch={a['critic_batch']}: must be <= add.critic_capacity "
-                            f"({a['critic_capacity']})")
+    problems += add_problems(cfg, domain="bipedal", hint="the committed recipes/generators/bipedal.pt, or python -m "
+                             "traced_rl.curriculum.add_teacher pretrain --domain bipedal --out <file>")
     if cfg["eval"]["terrains"] is not None:
         try:
             eval_suite(cfg)

@@ -18,13 +18,14 @@ from torch import nn
 
 from traced_rl.agents.ppo import PPO, PPOConfig
 from traced_rl.curriculum import CurriculumConfig, LevelBuffer
+from traced_rl.curriculum.add_teacher import load_generator
 from traced_rl.curriculum.learnability import LearnabilityPool
 from traced_rl.curriculum.loop import ALGORITHMS, AlgorithmSpec, UEDLoop
 from traced_rl.scoring import RegretScore, TransitionPredictionLoss, make_score
 from traced_rl.scoring.novelty import NoveltyScore
 
 __all__ = ["UEDRun", "resolve_preset", "algorithm_spec", "make_ppo", "make_level_buffer", "make_novelty",
-           "make_regret", "make_pool", "learnability_evaluator", "replay_draws"]
+           "make_regret", "make_pool", "learnability_evaluator", "replay_draws", "add_problems"]
 
 
 @dataclass
@@ -194,3 +195,24 @@ def make_regret(cfg: dict, spec: AlgorithmSpec, make_model: Callable[[], nn.Modu
                                               train_steps=s["atpl_train_steps"])
     return RegretScore(make_score(s["value_score"]), transition, alpha=s["alpha"] if spec.alpha else 0.0,
                        reduction=s["reduction"], level_score=s["level_score"], novelty=novelty)
+
+
+def add_problems(cfg: dict, *, domain: str, size: int | None = None, hint: str) -> list[str]:
+    """What is wrong with an ``algo=add`` config's ``add`` keys, before any work (issue 40):
+    no generator file (``hint`` says where one comes from), one that does not load for
+    ``domain`` (and maze ``size``), or a critic batch larger than its ring."""
+    if cfg.get("algo") != "add":
+        return []
+    a = cfg.get("add") or {}
+    problems = []
+    if a.get("generator") is None:
+        problems.append(f"add.generator: algo=add needs a pre-trained generator file ({hint}; docs/curriculum.md, ADD)")
+    else:
+        try:
+            load_generator(a["generator"], domain=domain, size=size)
+        except (FileNotFoundError, ValueError) as err:
+            problems.append(f"add.generator={a['generator']}: {err}")
+    if isinstance(a.get("critic_batch"), int) and isinstance(a.get("critic_capacity"), int) \
+            and a["critic_batch"] > a["critic_capacity"]:
+        problems.append(f"add.critic_batch={a['critic_batch']}: must be <= add.critic_capacity ({a['critic_capacity']})")
+    return problems

@@ -45,6 +45,7 @@ from traced_rl.train.checkpoint import (
 )
 from traced_rl.train.common import (
     UEDRun,
+    add_problems,
     algorithm_spec,
     learnability_evaluator,
     make_level_buffer,
@@ -111,21 +112,9 @@ def _across_keys(cfg: dict) -> list[str]:
             eval_suite(cfg)
         except ValueError as err:
             problems.append(str(err))
-    a = cfg.get("add") or {}
-    if cfg.get("algo") == "add":  # the generator file is checked before any work (issue 40)
-        if a.get("generator") is None:
-            problems.append("add.generator: algo=add needs a pre-trained generator file (env.size=15: the "
-                            "committed recipes/generators/maze15.pt; any size: python -m "
-                            "traced_rl.curriculum.add_teacher pretrain --out <file>; docs/curriculum.md, ADD)")
-        else:
-            try:
-                load_generator(a["generator"], domain="maze", size=e["size"])
-            except (FileNotFoundError, ValueError) as err:
-                problems.append(f"add.generator={a['generator']}: {err}")
-        if isinstance(a.get("critic_batch"), int) and isinstance(a.get("critic_capacity"), int) \
-                and a["critic_batch"] > a["critic_capacity"]:
-            problems.append(f"add.critic_batch={a['critic_batch']}: must be <= add.critic_capacity "
-                            f"({a['critic_capacity']})")
+    problems += add_problems(cfg, domain="maze", size=e["size"],
+                             hint="env.size=15: the committed recipes/generators/maze15.pt; any size: python -m "
+                                  "traced_rl.curriculum.add_teacher pretrain --out <file>")
     if loss["minibatches"] > c["num_envs"]:
         problems.append(f"loss.minibatches={loss['minibatches']}: must be <= collector.num_envs ({c['num_envs']}): "
                         "the maze student's minibatches are whole rows (one env's rollout)")
