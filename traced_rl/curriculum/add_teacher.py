@@ -264,7 +264,7 @@ class ADDTeacher:
         # the regret over a [0, 1] return domain whatever the returns' range, as the official
         # tutor computes it: ω means the same for every domain's bins
         self.guidance = RegretGuidance(critic, alpha)
-        self.guidance_weight, self.max_walls, self.return_key = float(guidance_weight), max_walls, return_key
+        self.guidance_weight, self.return_key = float(guidance_weight), return_key
         self.generator_digest = generator_digest
         self.rng = torch.Generator().manual_seed(int(seed))
         self._x0: torch.Tensor | None = None  # the proposed batch's critic rows (critic_rows)
