@@ -11,6 +11,7 @@ is due there.
 
     python benchmarks/train_speed.py [--updates 20] [--algos accel traced] [--threads 1] [--device cpu]
     python benchmarks/train_speed.py --domain bipedal --updates 3 --warmup 1 [--override collector.fused=false]
+    python benchmarks/train_speed.py --algos accel --precisions fp32 bf16
 """
 
 from __future__ import annotations
@@ -35,7 +36,8 @@ DOMAINS = {"maze": ("traced_maze.yaml", build_maze_run, "paper maze config (16 e
 def seconds_per_update(algo: str, updates: int, warmup: int, overrides: dict,
                        domain: str = "maze", device: str | None = None) -> tuple[float, float, dict[str, float]]:
     """Seconds per PPO update, env steps/s, and the loop's ``time/`` phases in seconds per
-    update (rollout, advantages, score, update); ``overrides``: ``{group: {key: value}}``;
+    update (rollout, advantages, score, update); ``overrides``: ``{group: {key: value}}``, or
+    ``{key: value}`` for a top-level key;
     ``device``: the config's top-level ``device`` (``None``: the recipe's, cpu)."""
     config, build, _ = DOMAINS[domain]
     cfg = OmegaConf.to_container(OmegaConf.load(CONFIGS / config), resolve=False)
@@ -44,7 +46,10 @@ def seconds_per_update(algo: str, updates: int, warmup: int, overrides: dict,
     if device is not None:
         cfg.update(device=device)
     for group, values in overrides.items():
-        cfg[group].update(values)
+        if isinstance(values, dict):
+            cfg[group].update(values)
+        else:  # a top-level key (precision=bf16)
+            cfg[group] = values
     run = build(cfg)
     buf = run.buffer
     if buf is not None:  # SFL and PAIRED have no level buffer: their teacher is timed as it runs
@@ -83,16 +88,23 @@ def main() -> None:
     parser.add_argument("--device", default=None,
                         help="the config's top-level device (cpu, cuda, cuda:1); default: the recipe's (cpu)")
     parser.add_argument("--override", action="append", default=[], metavar="GROUP.KEY=VALUE",
-                        help="a config value of the recipe (YAML), e.g. collector.fused=false; repeatable")
+                        help="a config value of the recipe (YAML), e.g. collector.fused=false or precision=bf16; "
+                             "repeatable")
+    parser.add_argument("--precisions", nargs="+", choices=["fp32", "bf16"], default=[None],
+                        help="time each algo in each of these precisions (bf16: CPUs with AVX-512 BF16 / AMX); "
+                             "default: the recipe's")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     overrides = {"env": {"workers": args.workers}} if args.domain == "bipedal" else {}
     for item in args.override:
         key, sep, value = item.partition("=")
         group, dot, name = key.partition(".")
-        if not (sep and dot and group and name) or "." in name:
-            parser.error(f"--override takes GROUP.KEY=VALUE, got {item!r}")
-        overrides.setdefault(group, {})[name] = yaml.safe_load(value)
+        if not (sep and group) or (dot and not name) or "." in name:
+            parser.error(f"--override takes GROUP.KEY=VALUE or KEY=VALUE, got {item!r}")
+        if dot:
+            overrides.setdefault(group, {})[name] = yaml.safe_load(value)
+        else:
+            overrides[group] = yaml.safe_load(value)
     print(f"machine: {platform.machine()}, {torch.get_num_threads()} thread(s), torch {torch.__version__}; "
           f"{DOMAINS[args.domain][2]}, {args.updates} timed PPO updates after {args.warmup}"
           + (f", device {args.device}" if args.device is not None else "")
@@ -101,10 +113,13 @@ def main() -> None:
     print("|---|---:|---:|")
     base, breakdown = None, {}
     for algo in args.algos:
-        spu, sps, breakdown[algo] = seconds_per_update(algo, args.updates, args.warmup, overrides, args.domain,
-                                                       args.device)
-        base = base or spu
-        print(f"| {algo} | {spu:.2f} ({spu / base:.2f}x) | {sps:,.0f} |")
+        for precision in args.precisions:
+            row = algo if args.precisions == [None] else f"{algo}, {precision}"
+            extra = {} if precision is None else {"precision": precision}
+            spu, sps, breakdown[row] = seconds_per_update(algo, args.updates, args.warmup, {**overrides, **extra},
+                                                          args.domain, args.device)
+            base = base or spu
+            print(f"| {row} | {spu:.2f} ({spu / base:.2f}x) | {sps:,.0f} |")
     names = sorted({name for phases in breakdown.values() for name in phases})
     print("\nwhere the time goes, s per PPO update (the loop's time/ phases; the rest is the loop's own work)")
     print("| algo | " + " | ".join(names) + " |")

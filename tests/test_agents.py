@@ -11,7 +11,7 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from traced_rl.agents import MazeAgentConfig, make_maze_agent
-from traced_rl.agents.lstm import ResetLSTMModule, reset_lstm
+from traced_rl.agents.lstm import ResetLSTMFunction, ResetLSTMModule, reset_lstm
 from traced_rl.agents.maze import MazeEncoder
 from traced_rl.agents.ppo import PPO, PPOConfig
 from traced_rl.envs.maze import ClutterGenerator, MazeEnv
@@ -150,6 +150,36 @@ def test_reset_lstm_with_bfloat16_matmuls_stays_close_to_float32():
         assert float((a - b).norm() / b.norm()) < 2e-2
     with pytest.raises(ValueError, match="low must be None or torch.bfloat16"):
         reset_lstm(lstm, x, h0, c0, reset, torch.float16)
+
+
+def test_bfloat16_recurrent_steps_stay_close_to_float32_and_leave_the_default_path_alone():
+    """``low_recurrent`` (measured by benchmarks/lstm_precision.py): the per-step matmuls in
+    bfloat16 too; the state and the results stay float32, within ~2% of float32 over 96
+    steps, and ``low_recurrent`` without ``low`` is the float32 pass bit for bit."""
+    torch.manual_seed(2)
+    steps, batch, inp, hidden = 96, 4, 149, 64
+    x = torch.randn(steps, batch, inp, requires_grad=True)
+    h0, c0 = torch.zeros(steps, batch, hidden), torch.zeros(steps, batch, hidden)
+    reset = torch.rand(steps, batch) < 0.03
+    reset[0] = True
+    weights = [torch.randn(s).mul_(0.1).requires_grad_() for s in ((4 * hidden, inp), (4 * hidden, hidden),
+                                                                  (4 * hidden,), (4 * hidden,))]
+    grad_y = torch.randn(steps, batch, hidden)
+    out = {}
+    for key, low, recurrent in (("fp32", None, False), ("fp32+flag", None, True), ("bf16", torch.bfloat16, False),
+                                ("bf16+steps", torch.bfloat16, True)):
+        y, c = ResetLSTMFunction.apply(x, h0, c0, reset, *weights, low, recurrent)
+        out[key] = (y.detach(), c, torch.autograd.grad((y * grad_y).sum(), [x, *weights]))
+    y32, c32, g32 = out["fp32"]
+    assert torch.equal(out["fp32+flag"][0], y32)
+    assert all(torch.equal(a, b) for a, b in zip(out["fp32+flag"][2], g32, strict=True))
+    y16, c16, g16 = out["bf16+steps"]
+    assert y16.dtype == c16.dtype == torch.float32 and all(g.dtype == torch.float32 for g in g16)
+    assert not torch.equal(y16, out["bf16"][0])  # the steps really ran in bfloat16
+    assert torch.allclose(y16, y32, atol=2e-2 * float(y32.abs().max()))
+    assert torch.allclose(c16, c32, atol=2e-2 * float(c32.abs().max()))
+    for a, b in zip(g16, g32, strict=True):
+        assert float((a - b).norm() / b.norm()) < 3e-2
 
 
 def test_reset_lstm_module_agrees_with_torchrl_lstm_module_in_both_modes():

@@ -39,10 +39,13 @@ class ResetLSTMFunction(torch.autograd.Function):
     at once, the input projection and the three gradient matmuls (half of the FLOPs; 5-10x
     faster in bfloat16 on CPUs with AMX). Their results are rounded back to float32 and the
     recurrent part (the per-step matmuls, the state) stays float32, as do the weights.
+    ``low_recurrent``: the per-step matmuls in ``low`` too (the state cast each step, the
+    product added to the float32 gates; ``benchmarks/lstm_precision.py`` measures it, no
+    recipe uses it).
     """
 
     @staticmethod
-    def forward(ctx, x, h0, c0, reset, w_ih, w_hh, b_ih, b_hh, low=None):
+    def forward(ctx, x, h0, c0, reset, w_ih, w_hh, b_ih, b_hh, low=None, low_recurrent=False):
         steps, batch, _ = x.shape
         hidden = w_hh.shape[1]
         # input projection of every step at once; the loop only adds the recurrent part
@@ -53,6 +56,9 @@ class ResetLSTMFunction(torch.autograd.Function):
             gates = torch.mm(x_flat.to(low), w_ih.t().to(low)).to(x.dtype).add_(b_ih + b_hh)
         gates = gates.view(steps, batch, 4 * hidden)
         w_hh_t = w_hh.t().contiguous()  # 20% faster per-step matmuls than the strided view
+        step_low = low if low_recurrent else None
+        if step_low is not None:
+            w_hh_t = w_hh_t.to(step_low)
         ys = x.new_empty(steps, batch, hidden)
         cs = x.new_empty(steps, batch, hidden)
         tanh_c = x.new_empty(steps, batch, hidden)
@@ -66,7 +72,10 @@ class ResetLSTMFunction(torch.autograd.Function):
                 h, c = torch.where(r, h0[t], h), torch.where(r, c0[t], c)
             h_prev[t], c_prev[t] = h, c
             g = gates[t]
-            g.addmm_(h, w_hh_t)
+            if step_low is None:
+                g.addmm_(h, w_hh_t)
+            else:
+                g.add_(torch.mm(h.to(step_low), w_hh_t))
             g[:, : 2 * hidden].sigmoid_()
             g[:, 2 * hidden: 3 * hidden].tanh_()
             g[:, 3 * hidden:].sigmoid_()
@@ -75,7 +84,7 @@ class ResetLSTMFunction(torch.autograd.Function):
             torch.tanh(c, out=tanh_c[t])
             h = torch.mul(o, tanh_c[t], out=ys[t])
         ctx.save_for_backward(x, reset, w_ih, w_hh, gates, cs, tanh_c, h_prev, c_prev)
-        ctx.low = low
+        ctx.low, ctx.step_low = low, step_low
         ctx.mark_non_differentiable(cs)
         return ys, cs
 
@@ -103,13 +112,15 @@ class ResetLSTMFunction(torch.autograd.Function):
             grad_y = torch.zeros_like(cs)
         dh_next = torch.zeros_like(grad_y[0])
         dc_next = torch.zeros_like(grad_y[0])
+        step_low = ctx.step_low
+        w_hh_step = w_hh if step_low is None else w_hh.to(step_low)
         for t in range(steps - 1, -1, -1):
             dh = grad_y[t] + dh_next
             dc = torch.addcmul(dc_next, dh, dc_from_dh[t])
             # one contiguous multiply ([dc, dc, dc, dh] side by side; a broadcast was 4x slower)
             dg = torch.mul(factors[t].view(batch, 4 * hidden), torch.cat((dc, dc, dc, dh), 1),
                            out=d_gates[t].view(batch, 4 * hidden))
-            dh_next = dg @ w_hh
+            dh_next = dg @ w_hh_step if step_low is None else (dg.to(step_low) @ w_hh_step).to(dg.dtype)
             dc_next = dc * f[t]
             if any_reset[t]:  # the state came from the batch, not from step t-1
                 dh_next = dh_next * carried[t]
@@ -124,7 +135,7 @@ class ResetLSTMFunction(torch.autograd.Function):
         d_x = (dg @ w_ih).to(dtype).view_as(x)
         d_w_ih = (dg.t() @ x_flat).to(dtype)
         d_w_hh = (dg.t() @ h_flat).to(dtype)
-        return d_x, None, None, None, d_w_ih, d_w_hh, d_b, d_b, None
+        return d_x, None, None, None, d_w_ih, d_w_hh, d_b, d_b, None, None
 
 
 def reset_lstm(lstm: torch.nn.LSTM, x: torch.Tensor, h0: torch.Tensor, c0: torch.Tensor,
