@@ -51,12 +51,12 @@ def image_batch(seed: int = 0) -> TensorDict:
 
 
 def reference_loop(model, batch: TensorDict, segments: list[int], loss: str,
-                   autocast: torch.dtype | None = None) -> tuple[dict[int, float], torch.nn.Module]:
+                   autocast: torch.dtype | None = None, fused: bool = False) -> tuple[dict[int, float], torch.nn.Module]:
     """The official schedule, written out: for each episode in segment order, score it with
     the current model (the mean per-element loss of its transitions), then one AdamW step
     on that loss. Uses the model's own ``forward`` on one episode at a time."""
     model = copy.deepcopy(model)
-    opt = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=1e-5)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=1e-5, fused=True if fused else None)
     ep = find_episodes(batch)
     scores = {}
     for s in segments:
@@ -101,6 +101,25 @@ def test_episode_mode_equals_the_reference_loop(kind):
     assert float(scores[6]) != pytest.approx(float(frozen[6]), abs=1e-7)
     assert_same_params(atpl.model, trained)
     assert optimizer_steps(atpl) == {len(TRAINED)}
+
+
+@pytest.mark.parametrize("kind", ["vector", "image"])
+def test_the_fused_optimizer_is_the_reference_loop_with_fused_adamw(kind):
+    """scores.atpl_fused_adamw (issue 41): the same schedule with AdamW's fused kernel, so
+    the reference loop with ``fused=True`` is its oracle; it stays near the default's."""
+    torch.manual_seed(3)
+    model = VectorTransitionModel(3, 2) if kind == "vector" else ImageTransitionModel()
+    b = vector_batch(3) if kind == "vector" else image_batch(3)
+    expected, trained = reference_loop(model, b, TRAINED, model.loss, fused=True)
+    atpl = TransitionPredictionLoss(copy.deepcopy(model), obs_key="obs", train_steps="episode", fused_optimizer=True)
+    assert atpl.optimizer.param_groups[0]["fused"] is True
+    scores = atpl.episode_scores(b)
+    for s in range(8):
+        assert float(scores[s]) == pytest.approx(expected.get(s, 0.0), abs=1e-6), s
+    assert_same_params(atpl.model, trained)
+    plain = TransitionPredictionLoss(copy.deepcopy(model), obs_key="obs", train_steps="episode")
+    assert not plain.optimizer.param_groups[0]["fused"]
+    assert torch.allclose(plain.episode_scores(b), scores, rtol=1e-4, atol=1e-6)
 
 
 def test_episode_mode_trains_cut_episodes_in_segment_order_without_scoring_them():

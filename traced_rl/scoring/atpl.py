@@ -110,6 +110,9 @@ class TransitionPredictionLoss(TensorDictModuleBase):
             ``torch.bfloat16``: ~2x faster on CPUs with AMX and on GPUs; refused where the
             device has no native bfloat16, see :mod:`traced_rl.precision`); default ``None``
             keeps float32, as the official code. Losses are always float32.
+        fused_optimizer: AdamW's fused kernel (``fused=True``) instead of torch's
+            per-parameter loop: the AdamW step ~3x faster, per-episode training ~13% on the
+            CPU, but other rounding, so scores drift from the default's; default ``False``.
         background: ``False`` (inline), ``"thread"`` / ``True`` or ``"process"`` (see above).
     """
 
@@ -117,7 +120,8 @@ class TransitionPredictionLoss(TensorDictModuleBase):
                  action_key: NestedKey = "action", loss: str | None = None, lr: float = 1e-4,
                  weight_decay: float = 1e-5, max_grad_norm: float = 0.5, train: bool = True,
                  train_on_incomplete: bool = False, train_steps: str = "batch", steps_per_batch: int = 1,
-                 autocast_dtype: torch.dtype | None = None, background: bool | str = False,
+                 autocast_dtype: torch.dtype | None = None, fused_optimizer: bool = False,
+                 background: bool | str = False,
                  done_key: NestedKey = ("next", "done"), level_id_key: NestedKey = "level_id",
                  is_init_key: NestedKey = "is_init"):
         super().__init__()
@@ -141,7 +145,8 @@ class TransitionPredictionLoss(TensorDictModuleBase):
         self.model = model
         self.trainer = TransitionTrainer(model, loss=loss, lr=lr, weight_decay=weight_decay,
                                          max_grad_norm=max_grad_norm, steps_per_batch=steps_per_batch,
-                                         train_steps=train_steps, autocast_dtype=autocast_dtype)
+                                         train_steps=train_steps, autocast_dtype=autocast_dtype,
+                                         fused_optimizer=fused_optimizer)
         self.optimizer = self.trainer.optimizer
         self.loss, self.train_default = loss, train
         self.train_on_incomplete, self.steps_per_batch = train_on_incomplete, steps_per_batch

@@ -265,9 +265,12 @@ class TransitionTrainer:
 
     def __init__(self, model: _TransitionModel, *, loss: str, lr: float, weight_decay: float,
                  max_grad_norm: float | None, steps_per_batch: int, train_steps: str,
-                 autocast_dtype: torch.dtype | None):
+                 autocast_dtype: torch.dtype | None, fused_optimizer: bool = False):
         self.model = model
-        self.optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
+        # fused: one kernel for all 16 parameters instead of torch's per-parameter loop (~13% of a
+        # per-episode step on the CPU), other rounding (docs/benchmarks.md, issue 41)
+        self.optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay,
+                                           fused=True if fused_optimizer else None)
         self.loss, self.max_grad_norm, self.autocast_dtype = loss, max_grad_norm, autocast_dtype
         self.steps_per_batch, self.train_steps = steps_per_batch, train_steps
         self.last_train_loss: float | None = None

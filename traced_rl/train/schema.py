@@ -354,6 +354,7 @@ COMMON_KEYS: dict[str, Any] = {
         "atpl_train_steps": Key(str, choices=TRAIN_STEPS, null=_preset("paper batch, reference episode")),
         "atpl_background": Key(object, choices=(False, "thread", "process")),
         "atpl_bfloat16": Key(bool),
+        "atpl_fused_adamw": Key(bool),
     },
     "novelty": {
         "weight": UNIT,
