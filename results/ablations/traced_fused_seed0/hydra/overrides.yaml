@@ -1,0 +1,7 @@
+- algo=traced
+- seed=0
+- updates=1000
+- scores.atpl_fused_adamw=true
+- checkpoint.interval=250
+- resume=auto
+- time_limit_minutes=100
