@@ -120,6 +120,10 @@ def test_the_fused_optimizer_is_the_reference_loop_with_fused_adamw(kind):
     plain = TransitionPredictionLoss(copy.deepcopy(model), obs_key="obs", train_steps="episode")
     assert not plain.optimizer.param_groups[0]["fused"]
     assert torch.allclose(plain.episode_scores(b), scores, rtol=1e-4, atol=1e-6)
+    # a state saved by either kernel loads into a trainer of the other and keeps the loader's kernel
+    atpl.load_training_state(plain.training_state())
+    plain.load_training_state(atpl.training_state())
+    assert atpl.optimizer.param_groups[0]["fused"] is True and not plain.optimizer.param_groups[0]["fused"]
 
 
 def test_episode_mode_trains_cut_episodes_in_segment_order_without_scoring_them():

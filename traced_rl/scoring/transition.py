@@ -392,4 +392,7 @@ class TransitionTrainer:
 
     def load_training_state(self, state: dict) -> None:
         self.model.load_state_dict(state["model"])
+        fused = self.optimizer.defaults.get("fused")
         self.optimizer.load_state_dict(state["optimizer"])
+        for group in self.optimizer.param_groups:  # the saved groups carry the kernel they ran; keep this one's
+            group["fused"] = fused
