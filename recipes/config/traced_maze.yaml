@@ -76,7 +76,7 @@ scores:
                       # reference episode (one AdamW step per complete episode, spec §2.1)
   atpl_background: process   # false | thread | process
   atpl_bfloat16: false
-  atpl_fused_adamw: false  # the transition model's AdamW as one fused kernel: ~13% faster per episode
+  atpl_fused_adamw: false  # the transition model's AdamW as one fused kernel: 13-20% faster per episode
                       # on the CPU, other rounding (issue 41; off in both presets)
 
 novelty:              # CENIE (algo=accel_cenie, docs/scores.md): a GMM of the student's recent state-action pairs

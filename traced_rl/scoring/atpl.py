@@ -111,7 +111,7 @@ class TransitionPredictionLoss(TensorDictModuleBase):
             device has no native bfloat16, see :mod:`traced_rl.precision`); default ``None``
             keeps float32, as the official code. Losses are always float32.
         fused_optimizer: AdamW's fused kernel (``fused=True``) instead of torch's
-            per-parameter loop: the AdamW step ~3x faster, per-episode training ~13% on the
+            per-parameter loop: the AdamW step 2.5-3x faster, per-episode training 13-20% on the
             CPU, but other rounding, so scores drift from the default's; default ``False``.
         background: ``False`` (inline), ``"thread"`` / ``True`` or ``"process"`` (see above).
     """

@@ -267,7 +267,7 @@ class TransitionTrainer:
                  max_grad_norm: float | None, steps_per_batch: int, train_steps: str,
                  autocast_dtype: torch.dtype | None, fused_optimizer: bool = False):
         self.model = model
-        # fused: one kernel for all 16 parameters instead of torch's per-parameter loop (~13% of a
+        # fused: one kernel for all 16 parameters instead of torch's per-parameter loop (13-20% of a
         # per-episode step on the CPU), other rounding (docs/benchmarks.md, issue 41)
         self.optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay,
                                            fused=True if fused_optimizer else None)
