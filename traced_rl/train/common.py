@@ -192,7 +192,7 @@ def make_regret(cfg: dict, spec: AlgorithmSpec, make_model: Callable[[], nn.Modu
         transition = TransitionPredictionLoss(make_model(), obs_key=obs_key, background=s["atpl_background"] or False,
                                               autocast_dtype=torch.bfloat16 if s["atpl_bfloat16"]
                                               or cfg.get("precision") == "bf16" else None,
-                                              fused_optimizer=bool(s.get("atpl_fused_adamw", False)),
+                                              fused_optimizer=s["atpl_fused_adamw"],
                                               train_steps=s["atpl_train_steps"])
     return RegretScore(make_score(s["value_score"]), transition, alpha=s["alpha"] if spec.alpha else 0.0,
                        reduction=s["reduction"], level_score=s["level_score"], novelty=novelty)
