@@ -37,7 +37,7 @@ SCHEMAS = {"traced_maze": MAZE_SCHEMA, "traced_bipedal": BIPEDAL_SCHEMA}
     ("lr", f"lr: unknown key; did you mean optim.lr or paired.lr? (the top-level keys are {TOP})"),
     ("updates.x", "updates.x: unknown key (updates is a key, not a group of keys)"),
     ("env.workers", "env.workers: unknown key (the keys of env are size, max_steps, view_size, max_walls, num_edits, "
-                    "randomize_start_dir)"),  # BipedalWalker's, not the maze's
+                    "randomize_start_dir, clutter_draw)"),  # BipedalWalker's, not the maze's
 ])
 def test_an_unknown_key_names_its_close_matches_and_the_keys_of_its_group(key, message):
     assert MAZE_SCHEMA.unknown(key) == message

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from functools import partial
+
 import pytest
 import torch
 from hypothesis import given, settings
@@ -48,6 +50,55 @@ def test_clutter_generator_wall_count_uniform_below_max():
     assert abs(blocks.float().mean().item() - 29.5) < 1.0
 
 
+def _cell(x: int, y: int) -> int:
+    """The official adversary's action for interior cell (x, y) of a 15x15 maze."""
+    return (y - 1) * 13 + (x - 1)
+
+
+def test_adversary_draw_builds_the_official_adversarys_level_from_its_actions():
+    gen = ClutterGenerator(15, max_walls=60, draw="adversary", seed=0)
+    rest = [_cell(13, 13)] * 61
+    # 1. the first action 20 sets the budget int(20 / 169 * 60) = 7: walls on actions 0..6, where
+    # (3, 1) comes twice (one wall) and (5, 5) is later taken by the goal (cleared), so 5 walls;
+    # the goal on action 7, the agent on action 8; actions 9.. are not used
+    walls = [20, _cell(3, 1), _cell(3, 1), _cell(5, 5), _cell(9, 2), _cell(2, 9), _cell(11, 11)]
+    first = walls + [_cell(5, 5), _cell(7, 8)] + rest[:52]
+    # 2. a first action below 3 (int(2 / 169 * 60) = 0): no wall, the goal on that very cell
+    second = [2, _cell(6, 6)] + rest[:59]
+    # 3. the agent drawn onto the goal goes to a random free cell instead
+    third = [_cell(4, 1), _cell(8, 8), _cell(8, 8)] + rest[:58]  # action 3: budget 1, the wall (4, 1)
+    levels = gen.from_actions(torch.tensor([first, second, third]), torch.tensor([0, 1, 2]))
+    levels.validate(expected_shape=(15, 15))
+    assert levels.num_blocks().tolist() == [5, 0, 1]  # the third's only wall is its first action, (4, 1)
+    assert {(x, y) for y, x in (levels.walls[0, 1:-1, 1:-1].nonzero() + 1).tolist()} == {
+        (8, 2), (3, 1), (9, 2), (2, 9), (11, 11)}  # action 20 is interior cell (8, 2)
+    assert levels.goal_pos.tolist() == [[5, 5], [3, 1], [8, 8]]
+    assert levels.agent_pos[:2].tolist() == [[7, 8], [6, 6]]
+    assert levels.agent_pos[2].tolist() != [8, 8] and levels.agent_dir.tolist() == [0, 1, 2]
+    # budget 1 with the first action (4, 1) = 3: int(3 / 169 * 60) = 1, that cell a wall
+    assert _cell(4, 1) == 3 and bool(levels.walls[2, 1, 4])
+    with pytest.raises(ValueError, match=r"actions must be \[n, 61\]"):
+        gen.from_actions(torch.zeros(1, 60, dtype=torch.long), torch.zeros(1, dtype=torch.long))
+    with pytest.raises(ValueError, match=r"interior cells in \[0, 169\)"):
+        gen.from_actions(torch.full((1, 61), 169), torch.zeros(1, dtype=torch.long))
+
+
+def test_adversary_draw_wall_count_matches_its_closed_form():
+    # E[walls] = mean over the first action a of C (1 - (1 - 1/C)^k(a)) (1 - 1/C)^2, k(a) = int(a / C * 60):
+    # a cell is a wall if one of the k placements hit it and neither goal nor agent was drawn there
+    c = 169
+    expected = sum(c * (1 - (1 - 1 / c) ** (a * 60 // c)) * (1 - 1 / c) ** 2 for a in range(c)) / c
+    levels = ClutterGenerator(15, max_walls=60, draw="adversary", seed=3).sample(20000)
+    levels.validate()
+    blocks = levels.num_blocks().float()
+    assert abs(expected - 25.94) < 0.01  # against 29.5 for the distinct draw
+    assert abs(blocks.mean().item() - expected) < 0.4  # s.e. ~0.12
+    assert (blocks == 0).float().mean().item() > 3 / 169 * 0.7  # the budget-0 first actions 0, 1, 2
+    assert blocks.max() <= 59
+    with pytest.raises(ValueError, match="draw must be one of"):
+        ClutterGenerator(15, draw="uniform")
+
+
 def test_reject_unsolvable_gives_only_solvable_levels():
     gen = ClutterGenerator(9, max_walls=40, reject_unsolvable=True, seed=2)
     assert gen.sample(300).is_solvable().all()
@@ -56,7 +107,7 @@ def test_reject_unsolvable_gives_only_solvable_levels():
 
 
 def test_generators_are_seeded():
-    for cls in (EmptyRoomGenerator, ClutterGenerator):
+    for cls in (EmptyRoomGenerator, ClutterGenerator, partial(ClutterGenerator, draw="adversary")):
         assert _same(cls(15, seed=3).sample(50), cls(15, seed=3).sample(50))
         assert not _same(cls(15, seed=3).sample(50), cls(15, seed=4).sample(50))
     g1, g2 = torch.Generator().manual_seed(7), torch.Generator().manual_seed(7)

@@ -121,6 +121,40 @@ def test_preset_decides_heads_bootstrap_and_score_reduction(preset, heads, boots
         build_maze_run(tiny_config("algo=accel", "preset=official"))
 
 
+@pytest.mark.parametrize("preset,draw", [("reference", "adversary"), ("paper", "distinct")])
+def test_dr_levels_follow_the_preset_and_plr_replays_half_the_time(preset, draw):
+    # the official DR / PLR⊥ configs: the random adversary's levels and, for PLR⊥, replay p = 0.5
+    from traced_rl.train.maze import build_maze_run
+
+    for algo, p in (("dr", None), ("plr", 0.5), ("accel", 0.8)):
+        run = build_maze_run(tiny_config(f"algo={algo}", f"preset={preset}"))
+        if algo != "accel":
+            assert run.generator.draw == draw
+        assert (run.buffer.config.replay_prob if run.buffer is not None else None) == p
+        run.close()
+    run = build_maze_run(tiny_config("algo=plr", "level_buffer.replay_prob=0.8", "env.clutter_draw=distinct"))
+    assert run.buffer.config.replay_prob == 0.8 and run.generator.draw == "distinct"  # explicit values win
+    run.close()
+
+
+def test_a_dr_run_from_before_env_clutter_draw_resumes_with_distinct_walls(tmp_path):
+    # a run stored before the key existed drew distinct walls: a plain resume keeps doing so
+    # (MAZE_SCHEMA.legacy), bit for bit, not the reference preset's newer adversary draw
+    straight, old = tmp_path / "straight", tmp_path / "old"
+    run_recipe_here("traced_maze", *TINY, "algo=dr", "env.clutter_draw=distinct", "updates=4",
+                    f"hydra.run.dir={straight}")
+    run_recipe_here("traced_maze", *TINY, "algo=dr", "env.clutter_draw=distinct", "updates=2",
+                    f"hydra.run.dir={old}")
+    saved = torch.load(old / "checkpoint.pt", weights_only=False)
+    del saved["config"]["env"]["clutter_draw"]
+    torch.save(saved, old / "checkpoint.pt")
+    run_recipe_here("traced_maze", "updates=4", f"resume={old}")
+    after = torch.load(old / "checkpoint.pt", weights_only=False)
+    assert after["updates"] == 4 and after["config"]["env"]["clutter_draw"] == "distinct"
+    a, b = params(straight), params(old)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
 def test_reject_unsolvable_is_off_by_default_and_reaches_the_buffer():
     from traced_rl.train.maze import build_maze_run
 

@@ -58,7 +58,7 @@ level_buffer:
   capacity: 1000
   temperature: 0.1
   staleness_coef: 0.5
-  replay_prob: 0.9
+  replay_prob: null   # null: the algorithm decides: 0.9 (the paper's), plr 0.5 (the official PLR⊥ configs)
   min_fill: 0.5
   num_parents: 4      # levels edited per replay cycle: 4 parents x 1 child each with 4 envs (spec §3.1)
   replay_draws: null  # episode (a new buffer draw at every episode end) | rollout (one level per slot

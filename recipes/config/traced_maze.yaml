@@ -21,6 +21,9 @@ env:
   max_steps: 250
   view_size: 5
   max_walls: 60       # DR / PLR new levels: U{0..max_walls-1} walls
+  clutter_draw: null  # DR / PLR new levels: distinct (distinct walls, goal and agent on free cells) | adversary
+                      # (the official code's random adversary: placements may collide, 25.9 walls on
+                      # average against 29.5); null: reference adversary, paper distinct
   num_edits: 5        # ACCEL editor
   randomize_start_dir: null  # re-draw the start direction at every level load; null: reference true, paper false
 
@@ -53,7 +56,7 @@ level_buffer:
   capacity: 4000
   temperature: 0.3
   staleness_coef: 0.3
-  replay_prob: 0.8
+  replay_prob: null   # null: the algorithm decides: 0.8 (the paper's), plr 0.5 (the official PLR⊥ configs)
   min_fill: 0.5
   num_parents: 4
   replay_draws: null  # episode (a new buffer draw at every episode end) | rollout (one level per slot

@@ -82,13 +82,16 @@ class AlgorithmSpec:
     # "learnability" (SFL's LearnabilityPool), "adversary" (PAIRED's PairedTeacher) or
     # "diffusion" (ADD's ADDTeacher)
     teacher: str = "generator"
+    # the algorithm's own replay probability, which a null level_buffer.replay_prob takes
+    # (PLR⊥: 0.5, as in the official code's configs); None: the recipe's (maze 0.8, BipedalWalker 0.9)
+    replay_prob: float | None = None
     summary: str = ""  # one line, the paper's name first: what the recipes' --help says of it
 
 
 ALGORITHMS: dict[str, AlgorithmSpec] = {
     "dr": AlgorithmSpec("clutter", buffer=False, editor=False, alpha=0.0, beta=0.0,
                         summary="DR: every level fresh from the random generator, no level buffer"),
-    "plr": AlgorithmSpec("clutter", buffer=True, editor=False, alpha=0.0, beta=0.0,
+    "plr": AlgorithmSpec("clutter", buffer=True, editor=False, alpha=0.0, beta=0.0, replay_prob=0.5,
                          summary="PLR⊥: random levels; the highest-regret ones kept in the buffer and replayed"),
     "accel": AlgorithmSpec("empty", buffer=True, editor=True, alpha=0.0, beta=0.0,
                            summary="ACCEL: PLR⊥ from the simplest levels, replayed levels edited into new ones"),

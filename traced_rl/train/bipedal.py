@@ -79,9 +79,10 @@ __all__ = ["BipedalRun", "BIPEDAL_SCHEMA", "BIPEDAL_ALGORITHMS", "PRESET_DEFAULT
 #: what ``preset`` decides outside the level buffer (a ``null`` in the config takes these)
 PRESET_DEFAULTS = {
     "paper": {("loss", "bootstrap"): True, ("scores", "reduction"): "mean", ("scores", "level_score"): "mean",
-              ("scores", "atpl_train_steps"): "batch"},
+              ("scores", "atpl_train_steps"): "batch", ("level_buffer", "replay_prob"): 0.9},
     "reference": {("loss", "bootstrap"): False, ("scores", "reduction"): "episode_sum",
-                  ("scores", "level_score"): "last", ("scores", "atpl_train_steps"): "episode"},
+                  ("scores", "level_score"): "last", ("scores", "atpl_train_steps"): "episode",
+                  ("level_buffer", "replay_prob"): 0.9},
 }
 #: the loop's generator names -> BipedalWalker generators (spec §6.1 modes)
 GENERATORS = {"clutter": "full", "empty": "easy"}

@@ -76,14 +76,19 @@ class UEDRun:
 
 
 def resolve_preset(cfg: dict, defaults: dict[str, dict[tuple[str, str], Any]]) -> dict:
-    """A copy of ``cfg`` with every ``null`` that ``defaults[cfg["preset"]]`` decides filled in.
+    """A copy of ``cfg`` with every ``null`` that the algorithm or ``defaults[cfg["preset"]]``
+    decides filled in.
 
-    ``defaults`` maps a preset name to ``{(group, key): value}``.
+    ``defaults`` maps a preset name to ``{(group, key): value}``; the algorithm's own
+    ``replay_prob`` (:class:`AlgorithmSpec`) comes before the preset's.
     """
     preset = cfg["preset"]
     if preset not in defaults:
         raise ValueError(f"preset must be one of {sorted(defaults)}, got {preset!r}")
     out = {k: dict(v) if isinstance(v, dict) else v for k, v in cfg.items()}
+    own = algorithm_spec(cfg["algo"]).replay_prob
+    if own is not None and out["level_buffer"].get("replay_prob") is None:
+        out["level_buffer"]["replay_prob"] = own
     for (group, key), value in defaults[preset].items():
         if out[group].get(key) is None:
             out[group][key] = value

@@ -24,6 +24,7 @@ from traced_rl.curriculum.add_teacher import CRITIC_ROWS, ADDTeacher, file_diges
 from traced_rl.curriculum.loop import UEDLoop
 from traced_rl.curriculum.paired import PairedTeacher
 from traced_rl.envs.maze import (
+    CLUTTER_DRAWS,
     NUM_ACTIONS,
     ClutterGenerator,
     EmptyRoomGenerator,
@@ -90,10 +91,12 @@ class MazeRun(UEDRun):
 PRESET_DEFAULTS = {
     "paper": {("agent", "heads"): [32, 32], ("loss", "bootstrap"): True, ("scores", "reduction"): "mean",
               ("scores", "level_score"): "mean", ("scores", "atpl_train_steps"): "batch",
-              ("env", "randomize_start_dir"): False},
+              ("env", "randomize_start_dir"): False, ("env", "clutter_draw"): "distinct",
+              ("level_buffer", "replay_prob"): 0.8},
     "reference": {("agent", "heads"): [32], ("loss", "bootstrap"): False, ("scores", "reduction"): "episode_sum",
                   ("scores", "level_score"): "last", ("scores", "atpl_train_steps"): "episode",
-                  ("env", "randomize_start_dir"): True},
+                  ("env", "randomize_start_dir"): True, ("env", "clutter_draw"): "adversary",
+                  ("level_buffer", "replay_prob"): 0.8},
 }
 
 
@@ -130,6 +133,7 @@ MAZE_SCHEMA = Schema("maze", merge_keys(COMMON_KEYS, {
         "max_walls": POSITIVE_INT,
         "num_edits": POSITIVE_INT,
         "randomize_start_dir": Key(bool, null="the preset decides: reference true, paper false"),
+        "clutter_draw": Key(str, choices=CLUTTER_DRAWS, null="the preset decides: reference adversary, paper distinct"),
     },
     "collector": {"num_envs": POSITIVE_INT, "rollout_length": POSITIVE_INT, "fused": Key(bool)},
     # the official code's --reject_unsolvable_seeds (off in its maze scripts): mazes only, a
@@ -149,7 +153,8 @@ MAZE_SCHEMA = Schema("maze", merge_keys(COMMON_KEYS, {
             "critic_capacity": POSITIVE_INT, "critic_batch": POSITIVE_INT, "critic_iterations": POSITIVE_INT,
             "critic_lr": Key(float, min=0, min_open=True), "critic_weight_decay": Key(float, min=0),
             "critic": Key(str, choices=tuple(CRITICS)), "critic_rows": Key(str, choices=CRITIC_ROWS)},
-}), cross=(_across_keys,), legacy={"add.critic": "conv", "add.critic_rows": "raw"})  # what runs before the keys had
+}), cross=(_across_keys,), legacy={"add.critic": "conv", "add.critic_rows": "raw",
+                                    "env.clutter_draw": "distinct"})  # what runs before the keys had
 
 
 def eval_suite(cfg: dict) -> dict:
@@ -251,7 +256,8 @@ def build_maze_run(cfg: dict) -> MazeRun:
     ppo = make_ppo(agent.actor, agent.critic, cfg["loss"], cfg["optim"], trunk=agent.trunk,
                    heads=(agent.actor_head, agent.critic_head))
     if spec.generator == "clutter":
-        generator = ClutterGenerator(e["size"], max_walls=e["max_walls"], seed=seed + 1, device=device)
+        generator = ClutterGenerator(e["size"], max_walls=e["max_walls"], draw=e["clutter_draw"], seed=seed + 1,
+                                     device=device)
     else:
         generator = EmptyRoomGenerator(e["size"], seed=seed + 1, device=device)
     editor = MazeEditor(num_edits=e["num_edits"], seed=seed + 2, device=device) if spec.editor else None

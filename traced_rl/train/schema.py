@@ -339,7 +339,9 @@ COMMON_KEYS: dict[str, Any] = {
         "capacity": POSITIVE_INT,
         "temperature": Key(float, min=0, min_open=True),
         "staleness_coef": UNIT,
-        "replay_prob": UNIT,
+        "replay_prob": Key(float, min=0, max=1, null="the algorithm decides: plr 0.5 (the official PLR⊥ "
+                                                       "configs), the others the recipe's p (maze 0.8, "
+                                                       "BipedalWalker 0.9)"),
         "min_fill": Key(float, min=0, max=1, min_open=True),
         "num_parents": POSITIVE_INT,
         "replay_draws": Key(str, choices=("episode", "rollout"), null=_preset("reference episode, paper rollout")),

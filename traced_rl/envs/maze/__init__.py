@@ -3,6 +3,7 @@
 from traced_rl.envs.maze.adversary import MazeAdversaryEnv
 from traced_rl.envs.maze.env import NUM_ACTIONS, Actions, MazeEnv
 from traced_rl.envs.maze.generators import (
+    CLUTTER_DRAWS,
     ClutterGenerator,
     EmptyRoomGenerator,
     MazeEditor,
@@ -13,6 +14,7 @@ from traced_rl.envs.maze.suite import SUITES, HeldOutMaze, get_maze, load_suite
 
 __all__ = [
     "Actions",
+    "CLUTTER_DRAWS",
     "ClutterGenerator",
     "EmptyRoomGenerator",
     "HeldOutMaze",

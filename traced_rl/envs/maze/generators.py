@@ -7,7 +7,9 @@ works on a whole batch at once and returns valid :class:`MazeLevel` batches:
   random goal, agent cell and direction (spec §4.1; the reference's "adversary" places
   the goal, then the agent, on an empty 15x15 room).
 * :class:`ClutterGenerator`: DR / PLR⊥ new levels: a uniform number of walls in
-  ``[0, max_walls)``, then goal and agent on free cells (spec §4.1).
+  ``[0, max_walls)``, then goal and agent (spec §4.1): distinct walls and free cells
+  (``draw="distinct"``), or the official code's random adversary, whose placements may
+  collide (``draw="adversary"``).
 * :class:`MazeEditor`: ACCEL mutation: up to ``num_edits`` interior cells, each turned
   into wall / empty / goal (spec §3.2).
 
@@ -22,7 +24,7 @@ import torch
 from traced_rl.envs._rng import make_rng
 from traced_rl.envs.maze.level import MazeLevel
 
-__all__ = ["EmptyRoomGenerator", "ClutterGenerator", "MazeEditor", "make_generator"]
+__all__ = ["EmptyRoomGenerator", "ClutterGenerator", "CLUTTER_DRAWS", "MazeEditor", "make_generator"]
 
 
 def pick_cells(allowed: torch.Tensor, rng: torch.Generator) -> torch.Tensor:
@@ -117,27 +119,45 @@ class EmptyRoomGenerator(_Sampler):
         return self._place_goal_agent(walls, n)
 
 
-class ClutterGenerator(_Sampler):
-    """Rooms with ``k ~ U{0, .., max_walls - 1}`` distinct random interior walls.
+CLUTTER_DRAWS = ("distinct", "adversary")
 
-    The reference places ``k`` walls at random cells *with* collisions (so it has at
-    most ``k`` walls); here the ``k`` walls are distinct, so ``num_blocks() == k``.
+
+class ClutterGenerator(_Sampler):
+    """Rooms with a uniformly random number of random interior walls, then goal and agent.
+
+    ``draw="distinct"``: ``k ~ U{0, .., max_walls - 1}`` distinct walls (``num_blocks() == k``),
+    then goal and agent on distinct free cells.
+
+    ``draw="adversary"``: the official code's DR / PLR⊥ levels
+    (``GoalLastVariableBlocksAdversarialEnv`` played by a uniformly random adversary, spec §4.1):
+    ``max_walls + 1`` interior cells ``c_0, c_1, ..`` are drawn uniformly and independently; the
+    first also sets the wall budget ``k = floor(c_0 * max_walls / C)`` (``C`` interior cells);
+    ``c_0 .. c_{k-1}`` become walls (a repeated cell is one wall), the goal goes on ``c_k`` and
+    the agent on ``c_{k+1}``, each clearing a wall there; an agent drawn onto the goal goes to a
+    uniformly random free cell. So a level has at most ``k`` walls: 25.9 on average for the
+    paper's 15x15 maze and ``max_walls=60``, against 29.5 with ``"distinct"``.
 
     Args:
         max_walls: exclusive upper bound on the wall count (60 in the paper).
+        draw: ``"distinct"`` or ``"adversary"`` (above).
         reject_unsolvable: redraw levels whose goal is unreachable (up to ``max_tries``).
     """
 
-    def __init__(self, size: int | tuple[int, int] = 15, max_walls: int = 60, *,
+    def __init__(self, size: int | tuple[int, int] = 15, max_walls: int = 60, *, draw: str = "distinct",
                  reject_unsolvable: bool = False, max_tries: int = 100, seed: int | None = None,
                  generator: torch.Generator | None = None, device="cpu"):
         super().__init__(size, seed, generator, device, reject_unsolvable, max_tries)
         interior = (self.height - 2) * (self.width - 2)
         if not 1 <= max_walls <= interior - 1:
             raise ValueError(f"max_walls must be in [1, {interior - 1}] for this size, got {max_walls}")
-        self.max_walls = max_walls
+        if draw not in CLUTTER_DRAWS:
+            raise ValueError(f"draw must be one of {CLUTTER_DRAWS}, got {draw!r}")
+        self.max_walls, self.draw = max_walls, draw
 
     def _draw(self, n: int) -> MazeLevel:
+        return self._draw_distinct(n) if self.draw == "distinct" else self._draw_adversary(n)
+
+    def _draw_distinct(self, n: int) -> MazeLevel:
         h, w = self.height, self.width
         interior = _interior_mask(h, w, self.device)
         k = torch.randint(0, self.max_walls, (n, 1), generator=self.rng, device=self.device)
@@ -148,6 +168,47 @@ class ClutterGenerator(_Sampler):
         walls = (rank < k) & interior
         walls = walls.view(n, h, w) | ~interior.view(1, h, w)
         return self._place_goal_agent(walls, n)
+
+    def _draw_adversary(self, n: int) -> MazeLevel:
+        cells = (self.height - 2) * (self.width - 2)
+        actions = torch.randint(0, cells, (n, self.max_walls + 1), generator=self.rng, device=self.device)
+        direction = torch.randint(0, 4, (n,), generator=self.rng, device=self.device)
+        return self.from_actions(actions, direction)
+
+    def from_actions(self, actions: torch.Tensor, direction: torch.Tensor) -> MazeLevel:
+        """The levels the official adversary builds from its placements (``draw="adversary"``).
+
+        Args:
+            actions: ``int64[n, max_walls + 1]`` interior cells, numbered row by row from 0
+                (the adversary's actions; those after the agent's are not used).
+            direction: ``int64[n]`` start directions.
+
+        Returns:
+            ``MazeLevel[n]``; only an agent drawn onto the goal uses this generator's randomness.
+        """
+        n, h, w = actions.shape[0], self.height, self.width
+        if actions.shape != (n, self.max_walls + 1):
+            raise ValueError(f"actions must be [n, {self.max_walls + 1}], got {tuple(actions.shape)}")
+        cells = (h - 2) * (w - 2)
+        if n and (int(actions.min()) < 0 or int(actions.max()) >= cells):
+            raise ValueError(f"actions must be interior cells in [0, {cells})")
+        dev, ar = actions.device, torch.arange(n, device=actions.device)
+        flat = (actions // (w - 2) + 1) * w + actions % (w - 2) + 1  # interior numbering -> grid cells
+        budget = actions[:, 0] * self.max_walls // cells  # integer form of int(loc / C * n_clutter)
+        placed = torch.arange(self.max_walls + 1, device=dev) < budget.unsqueeze(1)
+        walls = torch.zeros(n, h * w, dtype=torch.bool, device=dev)
+        walls[ar.unsqueeze(1).expand_as(flat)[placed], flat[placed]] = True
+        goal, agent = flat[ar, budget], flat[ar, budget + 1]
+        walls[ar, goal] = False
+        walls[ar, agent] = False
+        on_goal = agent == goal
+        if bool(on_goal.any()):  # DCD places the agent on a random empty cell instead
+            free = ~walls & _interior_mask(h, w, dev)
+            free[ar, goal] = False
+            agent = torch.where(on_goal, pick_cells(free, self.rng), agent)
+        walls = walls.view(n, h, w) | ~_interior_mask(h, w, dev).view(1, h, w)
+        return MazeLevel(walls=walls, agent_pos=to_xy(agent, w), agent_dir=direction.to(dev),
+                         goal_pos=to_xy(goal, w), batch_size=[n])
 
 
 class MazeEditor:
