@@ -193,6 +193,7 @@ class ClutterGenerator(_Sampler):
         if n and (int(actions.min()) < 0 or int(actions.max()) >= cells):
             raise ValueError(f"actions must be interior cells in [0, {cells})")
         dev, ar = actions.device, torch.arange(n, device=actions.device)
+        interior = _interior_mask(h, w, dev)
         flat = (actions // (w - 2) + 1) * w + actions % (w - 2) + 1  # interior numbering -> grid cells
         budget = actions[:, 0] * self.max_walls // cells  # integer form of int(loc / C * n_clutter)
         placed = torch.arange(self.max_walls + 1, device=dev) < budget.unsqueeze(1)
@@ -203,10 +204,10 @@ class ClutterGenerator(_Sampler):
         walls[ar, agent] = False
         on_goal = agent == goal
         if bool(on_goal.any()):  # DCD places the agent on a random empty cell instead
-            free = ~walls & _interior_mask(h, w, dev)
+            free = ~walls & interior
             free[ar, goal] = False
             agent = torch.where(on_goal, pick_cells(free, self.rng), agent)
-        walls = walls.view(n, h, w) | ~_interior_mask(h, w, dev).view(1, h, w)
+        walls = walls.view(n, h, w) | ~interior.view(1, h, w)
         return MazeLevel(walls=walls, agent_pos=to_xy(agent, w), agent_dir=direction.to(dev),
                          goal_pos=to_xy(goal, w), batch_size=[n])
 
