@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 from torchrl.envs import Compose, InitTracker, TransformedEnv
@@ -126,6 +128,8 @@ def test_replay_cycles_report_ppo_statistics_episode_returns_and_phase_times():
                 "level_buffer/weighted_num_blocks", "level_buffer/weighted_shortest_path_length"):
         assert key in m, key
     assert 0 <= m["train/clip_fraction"] <= 1 and m["time/update_s"] > 0
+    # the discrete student's action entropy and I(S;A) over the batch's states, in nats
+    assert 0 < m["train/action_entropy"] <= math.log(7) and 0 <= m["train/action_information"] <= math.log(7)
     if m["train/episodes"]:
         assert 0 <= m["train/solved_rate"] <= 1 and 1 <= m["train/episode_length"] <= 12
 
@@ -138,6 +142,19 @@ def test_explained_variance_by_hand():
     assert explained_variance(torch.full((4,), 2.5), target) == pytest.approx(0.0)
     # residual [1, 0, 1, 0] - var 1/3 over var(target) 5/3
     assert explained_variance(target - torch.tensor([1.0, 0.0, 1.0, 0.0]), target) == pytest.approx(0.8)
+
+
+def test_action_information_by_hand():
+    from traced_rl.agents.ppo import action_information
+
+    blind = torch.tensor([[0.25, 0.75]]).expand(2, 3, 2)  # [..., A]: the same in every state
+    entropy, information = action_information(blind)
+    assert entropy == pytest.approx(-(0.25 * math.log(0.25) + 0.75 * math.log(0.75))) and information == 0.0
+    # [1, 0] and [0.5, 0.5]: mean entropy ln2 / 2; the mix [0.75, 0.25] has entropy 0.5623
+    entropy, information = action_information(torch.tensor([[1.0, 0.0], [0.5, 0.5]]))
+    assert entropy == pytest.approx(math.log(2) / 2)
+    assert information == pytest.approx(-(0.75 * math.log(0.75) + 0.25 * math.log(0.25)) - math.log(2) / 2)
+    assert action_information(torch.eye(4)) == (0.0, pytest.approx(math.log(4)))  # the state decides
 
 
 def _walled_in(n: int, size: int = 9) -> MazeLevel:

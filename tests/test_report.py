@@ -290,6 +290,32 @@ def test_eval_snapshots_recipe_defaults_to_the_domains_suites_and_passes_the_pro
     assert main([str(tree), "--out", str(out), "--protocol", "official", "--workers", "0"]) == 2
     assert "workers" in capsys.readouterr().err
 
+def test_probe_cli_on_the_runs_and_its_bad_inputs(runs, tmp_path, capsys):
+    """``python -m traced_rl.eval.probe``: one table line per run x checkpoint x entry, each
+    the probe's numbers for that snapshot's student (recomputed here); bad inputs exit 2 with
+    a message naming what is wrong, before any rollout."""
+    from traced_rl.eval.probe import dependence, visited_action_probs
+    from traced_rl.eval.probe import main as probe_main
+
+    assert probe_main([str(runs["dr"]), "--checkpoint", "2", "4", "--envs", "FourRooms", "--episodes", "4"]) == 0
+    lines = [x for x in capsys.readouterr().out.splitlines() if x.startswith("| dr |")]
+    assert [x.split("|")[2].strip() for x in lines] == ["2", "4"]
+    student = load_student(load_run(runs["dr"]), 4)
+    probs = visited_action_probs(student.actor, load_suite("minigrid")["FourRooms"], 4,
+                                 env_transforms=student.env_transforms)
+    got = [c.strip() for c in lines[1].strip("|").split("|")]
+    assert got[3:6] == [str(len(probs)), f"{dependence(probs)['entropy']:.3f}",
+                        f"{dependence(probs)['mutual_information']:.3f}"]
+    cases = [([str(runs["dr"]), "--checkpoint", "3"], "no checkpoint at 3 PPO updates; it has [2, 4]"),
+             ([str(runs["dr"]), "--envs", "Atlantis"], "--envs must be a non-empty list of names"),
+             ([str(runs["dr"]), "--episodes", "0"], "--episodes must be >= 1"),
+             ([str(tmp_path / "nowhere")], "does not exist")]
+    for args, message in cases:
+        assert probe_main(args) == 2
+        err = capsys.readouterr().err
+        assert message in err and "I(S;A)" not in err, args  # refused before any rollout
+
+
 def test_buffer_census_recipe_counts_what_a_bfs_finds(runs, capsys):
     """recipes/buffer_census.py: one row per run x snapshot (DR, without a buffer: none); its
     counts match a fresh solvability check of the snapshot's levels."""

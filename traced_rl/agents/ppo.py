@@ -30,7 +30,7 @@ from torchrl.objectives.value import GAE
 
 from traced_rl.shapes import padded_index
 
-__all__ = ["PPOConfig", "PPO", "BIPEDAL_PPO", "explained_variance"]
+__all__ = ["PPOConfig", "PPO", "BIPEDAL_PPO", "action_information", "explained_variance"]
 
 _VALUE_LOSSES = ("l2", "smooth_l1")
 _MINIBATCH_OVER = ("rows", "steps")
@@ -102,6 +102,19 @@ def explained_variance(value: torch.Tensor, target: torch.Tensor) -> float:
     (NaN when the targets do not vary)."""
     var = target.var()
     return float(1 - (target - value).var() / var) if var > 0 else float("nan")
+
+
+def action_information(probs: torch.Tensor) -> tuple[float, float]:
+    """``probs``: ``float[..., A]``, one action distribution per state (each sums to 1).
+
+    Returns ``(mean_s H(pi_s), I(S; A))`` in nats, where ``I(S; A) = H(mean_s pi_s) -
+    mean_s H(pi_s)`` (clipped at 0 against rounding): how much the action depends on the
+    state. 0 exactly when every state gets the same distribution (a blind policy), at most
+    ``log A``."""
+    probs = probs.detach().reshape(-1, probs.shape[-1]).double()
+    plogp = lambda p: torch.where(p > 0, p * p.clamp_min(1e-300).log(), 0.0)  # noqa: E731 (0 log 0 = 0)
+    entropy = float(-plogp(probs).sum(-1).mean())
+    return entropy, max(float(-plogp(probs.mean(0)).sum()) - entropy, 0.0)
 
 
 class PPO:
@@ -259,6 +272,8 @@ class PPO:
             self.num_updates += 1
         out = {k: v / count for k, v in sums.items()}
         out["explained_variance"] = explained_variance(batch["state_value"], batch["value_target"])
+        if "logits" in batch.keys():  # a discrete student: how random, and how state-dependent, it acted
+            out["action_entropy"], out["action_information"] = action_information(batch["logits"].softmax(-1))
         return out
 
     def state_dict(self) -> dict:
