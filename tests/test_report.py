@@ -309,6 +309,7 @@ def test_probe_cli_on_the_runs_and_its_bad_inputs(runs, tmp_path, capsys):
     cases = [([str(runs["dr"]), "--checkpoint", "3"], "no checkpoint at 3 PPO updates; it has [2, 4]"),
              ([str(runs["dr"]), "--envs", "Atlantis"], "--envs must be a non-empty list of names"),
              ([str(runs["dr"]), "--episodes", "0"], "--episodes must be >= 1"),
+             ([str(runs["dr"]), "--suite", "bipedal"], "'bipedal' is not a maze suite"),
              ([str(tmp_path / "nowhere")], "does not exist")]
     for args, message in cases:
         assert probe_main(args) == 2

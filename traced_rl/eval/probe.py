@@ -37,7 +37,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from traced_rl.agents.ppo import action_information
 from traced_rl.envs.suites import suite_subset
 from traced_rl.eval.heldout import _close, _eval_env, _has_levels
-from traced_rl.eval.runs import expand_runs, load_run, load_student
+from traced_rl.eval.runs import DOMAINS, expand_runs, load_run, load_student
 
 __all__ = ["MAZE_ACTIONS", "dependence", "visited_action_probs", "probe_runs", "main"]
 
@@ -93,6 +93,8 @@ def probe_runs(paths: Sequence[Path], checkpoints: Sequence[int] | None, suite: 
             raise ValueError(f"{run.path} is a {run.domain} run: the probe is for the maze's discrete actions")
         for n in checkpoints or [None]:
             run.snapshot(n)  # names the snapshots it has when n is not one
+    if suite not in DOMAINS["maze"].suites:
+        raise ValueError(f"suite {suite!r} is not a maze suite; the probe takes {list(DOMAINS['maze'].suites)}")
     entries = suite_subset(suite, list(envs) if envs is not None else None, key="--envs")
     rows = []
     for run in runs:
