@@ -64,18 +64,13 @@ def test_evaluate_suite_on_bipedal_terrains_gymnasium_and_ours():
 def _rollout_oracle(actor, entry, episodes: int, seed: int, env_transforms=None) -> dict:
     """What the "slots" protocol returned before it stopped keeping the rollout: one
     ``env.rollout`` to the first end of every slot, then :func:`first_episode_stats`."""
-    from traced_rl.eval.heldout import _close, _eval_env
+    from traced_rl.eval.heldout import held_out_env
 
-    env = _eval_env(entry, episodes, seed, env_transforms, "cpu")
-    try:
-        td = env.reset(levels=entry.levels(episodes, seed=seed)) if callable(getattr(entry, "levels", None)) \
-            and not getattr(entry, "is_gymnasium", False) else env.reset()
-        with torch.random.fork_rng(devices=[]), torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-            torch.manual_seed(seed)
-            batch = env.rollout(entry.max_steps, actor, tensordict=td, auto_reset=False,
-                                break_when_any_done=False, break_when_all_done=True)
-    finally:
-        _close(env)
+    with held_out_env(entry, episodes, seed, env_transforms=env_transforms) as (env, td), \
+            torch.random.fork_rng(devices=[]), torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        torch.manual_seed(seed)
+        batch = env.rollout(entry.max_steps, actor, tensordict=td, auto_reset=False,
+                            break_when_any_done=False, break_when_all_done=True)
     return first_episode_stats(batch)
 
 
@@ -176,3 +171,20 @@ def test_slots_protocol_equals_the_full_rollout_on_a_terrain():
     expect = _rollout_oracle(agent.actor, entry, 2, 1)
     assert torch.equal(out["length"], expect["length"])
     assert out["return"].tolist() == pytest.approx(expect["return"].tolist(), rel=1e-5, abs=1e-4)
+
+
+def test_held_out_env_resets_on_the_entrys_levels_and_closes_even_on_an_error():
+    from traced_rl.eval.heldout import held_out_env
+
+    entry = get_maze("FourRooms")  # procedural: each seed gives other start states
+    want = entry.levels(3, seed=5)
+    threads = torch.get_num_threads()
+    with held_out_env(entry, 3, seed=5) as (env, td):
+        got = env.base_env.levels
+        assert td.batch_size == torch.Size([3]) and td["is_init"].all()
+        assert torch.equal(got.walls, want.walls) and torch.equal(got.agent_pos, want.agent_pos)
+        assert torch.equal(got.goal_pos, want.goal_pos)
+    assert env.is_closed and torch.get_num_threads() == threads
+    with pytest.raises(KeyError, match="boom"), held_out_env(entry, 2, seed=0) as (env, _):
+        raise KeyError("boom")
+    assert env.is_closed

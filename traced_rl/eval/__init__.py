@@ -8,8 +8,9 @@ from traced_rl.eval.heldout import (
     evaluate_maze,
     evaluate_suite,
     first_episode_stats,
+    held_out_env,
     run_episodes,
 )
 
 __all__ = ["PROTOCOLS", "OFFICIAL_WORKERS", "check_protocol", "run_episodes", "evaluate_entry", "evaluate_maze",
-           "evaluate_suite", "first_episode_stats"]
+           "evaluate_suite", "first_episode_stats", "held_out_env"]

@@ -38,6 +38,7 @@ others, and the recipe's ``eval/`` metrics at a checkpoint equal what
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from itertools import islice
 from typing import Any
 
@@ -88,21 +89,31 @@ def _has_levels(entry: Any) -> bool:
     return callable(getattr(entry, "levels", None)) and not getattr(entry, "is_gymnasium", False)
 
 
-def _eval_env(entry: Any, num_envs: int, seed: int, env_transforms: Callable[[], list] | None,
-              device: str | torch.device) -> TransformedEnv:
-    return TransformedEnv(entry.make_env(num_envs, device=device, seed=seed),
-                          Compose(InitTracker(), *(env_transforms() if env_transforms else [])))
+@contextmanager
+def held_out_env(entry: Any, num_envs: int, seed: int = 0, *,
+                 env_transforms: Callable[[], list] | None = None,
+                 device: str | torch.device = "cpu") -> Iterator[tuple[TransformedEnv, TensorDictBase]]:
+    """``with held_out_env(entry, n, seed) as (env, td):`` a fresh eval env of held-out
+    ``entry`` with ``n`` slots (``InitTracker`` + ``env_transforms()``), reset on
+    ``entry.levels(n, seed=seed)`` for level envs (plainly for gymnasium's own), and ``td``
+    its first observation (``[n]``). Closed on exit, the torch thread count kept.
+
+    What every protocol here plays in; for code that plays its own episodes of a held-out
+    entry (the probe, :mod:`traced_rl.eval.probe`)."""
+    env = TransformedEnv(entry.make_env(num_envs, device=device, seed=seed),
+                         Compose(InitTracker(), *(env_transforms() if env_transforms else [])))
+    try:
+        td = env.reset(levels=entry.levels(num_envs, seed=seed)) if _has_levels(entry) else env.reset()
+        yield env, td
+    finally:
+        threads = torch.get_num_threads()
+        env.close()
+        torch.set_num_threads(threads)  # closing a TorchRL batched env raises the thread count
 
 
 def _maze_rollout(env: TransformedEnv, actor, fused: bool) -> MazeRollout | None:
     """The fused loops for the maze student (the same numbers, faster), else ``None``: TorchRL's."""
     return MazeRollout(env, actor) if fused and MazeRollout.mismatch(env, actor) is None else None
-
-
-def _close(env: TransformedEnv) -> None:
-    threads = torch.get_num_threads()
-    env.close()
-    torch.set_num_threads(threads)  # closing a TorchRL batched env raises the thread count
 
 
 def run_episodes(actor, entry: Any, episodes: int, *, seed: int = 0, deterministic: bool = False,
@@ -137,19 +148,15 @@ def run_episodes(actor, entry: Any, episodes: int, *, seed: int = 0, determinist
     if protocol == "official":
         return _run_official(actor, entry, episodes, workers, seed=seed, deterministic=deterministic,
                              env_transforms=env_transforms, device=device, fused=fused)
-    env = _eval_env(entry, episodes, seed, env_transforms, device)
-    try:
-        td = env.reset(levels=entry.levels(episodes, seed=seed)) if _has_levels(entry) else env.reset()
-        mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
-        with torch.random.fork_rng(devices=[]), torch.no_grad(), set_exploration_type(mode):
-            torch.manual_seed(seed)  # the policy's samples: the same for this entry whatever ran before
-            rollout = _maze_rollout(env, actor, fused)
-            if rollout is not None:
-                stats = rollout.first_episodes(int(entry.max_steps), td)
-            else:
-                stats = _first_episodes(env, actor, td, int(entry.max_steps))
-    finally:
-        _close(env)
+    mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+    with held_out_env(entry, episodes, seed, env_transforms=env_transforms, device=device) as (env, td), \
+            torch.random.fork_rng(devices=[]), torch.no_grad(), set_exploration_type(mode):
+        torch.manual_seed(seed)  # the policy's samples: the same for this entry whatever ran before
+        rollout = _maze_rollout(env, actor, fused)
+        if rollout is not None:
+            stats = rollout.first_episodes(int(entry.max_steps), td)
+        else:
+            stats = _first_episodes(env, actor, td, int(entry.max_steps))
     solved = stats["ended"] & (stats["return"] > getattr(entry, "solved_threshold", 0.0))
     return {"return": stats["return"], "length": stats["length"], "solved": solved,
             "slot": torch.arange(episodes)}
@@ -211,9 +218,7 @@ def _run_official(actor, entry: Any, episodes: int, workers: int, *, seed: int, 
     returns: list[float] = []
     lengths: list[int] = []
     slots: list[int] = []
-    env = _eval_env(entry, workers, seed, env_transforms, device)
-    try:
-        td = env.reset(levels=entry.levels(workers, seed=seed)) if has_levels else env.reset()
+    with held_out_env(entry, workers, seed, env_transforms=env_transforms, device=device) as (env, td):
         ret = torch.zeros(workers, dtype=torch.float64)  # [W] return of each slot's current episode
         length = torch.zeros(workers, dtype=torch.int64)  # [W] its steps so far
         mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
@@ -238,8 +243,6 @@ def _run_official(actor, entry: Any, episodes: int, workers: int, *, seed: int, 
                 raise RuntimeError(f"{getattr(entry, 'name', entry)}: {workers} slots finished only {len(returns)} of "
                                    f"{episodes} episodes in {step_limit} steps; does its env end episodes at "
                                    f"max_steps={entry.max_steps}?")
-    finally:
-        _close(env)
     ret_t = torch.tensor(returns, dtype=torch.float32)
     return {"return": ret_t, "length": torch.tensor(lengths, dtype=torch.float32),
             "solved": ret_t > getattr(entry, "solved_threshold", 0.0), "slot": torch.tensor(slots, dtype=torch.int64)}

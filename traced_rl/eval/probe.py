@@ -36,7 +36,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from traced_rl.agents.ppo import action_information
 from traced_rl.envs.suites import suite_subset
-from traced_rl.eval.heldout import _close, _eval_env, _has_levels
+from traced_rl.eval.heldout import held_out_env
 from traced_rl.eval.runs import DOMAINS, expand_runs, load_run, load_student
 
 __all__ = ["MAZE_ACTIONS", "dependence", "visited_action_probs", "probe_runs", "main"]
@@ -65,15 +65,11 @@ def visited_action_probs(actor: Callable, entry: Any, episodes: int = 32, *, see
     ``"logits"``."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    env = _eval_env(entry, episodes, seed, env_transforms, "cpu")
-    try:
-        td = env.reset(levels=entry.levels(episodes, seed=seed)) if _has_levels(entry) else env.reset()
-        with torch.random.fork_rng(devices=[]), torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-            torch.manual_seed(seed)
-            rollout: TensorDictBase = env.rollout(int(entry.max_steps), actor, tensordict=td, auto_reset=False,
-                                                  break_when_any_done=False, break_when_all_done=True)
-    finally:
-        _close(env)
+    with held_out_env(entry, episodes, seed, env_transforms=env_transforms) as (env, td), \
+            torch.random.fork_rng(devices=[]), torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        torch.manual_seed(seed)
+        rollout: TensorDictBase = env.rollout(int(entry.max_steps), actor, tensordict=td, auto_reset=False,
+                                              break_when_any_done=False, break_when_all_done=True)
     if "logits" not in rollout.keys():
         raise ValueError(f"the actor wrote no 'logits' (it wrote {sorted(map(str, rollout.keys()))}): "
                          "the probe is for discrete-action students (the maze's)")
