@@ -25,7 +25,7 @@ from traced_rl.eval import evaluate_suite
 from traced_rl.train.bipedal import BIPEDAL_SCHEMA, build_bipedal_run, eval_suite
 from traced_rl.train.checkpoint import load_run_state
 from traced_rl.train.command_line import refuse_unknown_keys
-from traced_rl.train.launch import prepare_from_hydra, setup_logging, thread_warning
+from traced_rl.train.launch import Launch, prepare_from_hydra, setup_logging, thread_warning
 from traced_rl.train.logging import make_logger, trim_metrics
 from traced_rl.train.session import run_session
 
@@ -36,6 +36,11 @@ log = logging.getLogger("traced_rl")
 def main(cfg: DictConfig) -> None:
     setup_logging()
     launch = prepare_from_hydra(cfg, BIPEDAL_SCHEMA)  # on resume: the run's stored config, allowed changes only
+    with launch.hold():  # one process per run dir: a second start in it exits 75 and changes nothing
+        train(launch)
+
+
+def train(launch: Launch) -> None:
     log.info(launch.describe())  # a resume whose run has its updates already: "nothing to do"
     if launch.nothing_to_do:
         launch.discard_start()  # no hydra/resume_<time>/ for a start that did nothing

@@ -20,7 +20,7 @@ from omegaconf import DictConfig
 
 from traced_rl.eval import evaluate_suite
 from traced_rl.train.command_line import refuse_unknown_keys
-from traced_rl.train.launch import prepare_from_hydra, setup_logging, thread_warning
+from traced_rl.train.launch import Launch, prepare_from_hydra, setup_logging, thread_warning
 from traced_rl.train.logging import log_top_levels, make_logger, trim_metrics
 from traced_rl.train.maze import MAZE_SCHEMA, build_maze_run, eval_suite, load_run_state
 from traced_rl.train.session import run_session
@@ -32,6 +32,11 @@ log = logging.getLogger("traced_rl")
 def main(cfg: DictConfig) -> None:
     setup_logging()
     launch = prepare_from_hydra(cfg, MAZE_SCHEMA)  # on resume: the run's stored config, allowed changes only
+    with launch.hold():  # one process per run dir: a second start in it exits 75 and changes nothing
+        train(launch)
+
+
+def train(launch: Launch) -> None:
     log.info(launch.describe())  # a resume whose run has its updates already: "nothing to do"
     if launch.nothing_to_do:
         launch.discard_start()  # no hydra/resume_<time>/ for a start that did nothing

@@ -50,6 +50,13 @@ from omegaconf import DictConfig, OmegaConf
 from traced_rl.curriculum.loop import ALGORITHMS
 from traced_rl.train.checkpoint import read_checkpoint
 from traced_rl.train.command_line import hydra_help, keys_hint, load_schema, recipe_command
+from traced_rl.train.run_lock import (
+    EXIT_IN_USE,
+    LOCK_NAME,
+    RunDirInUse,
+    hold_run_dir,
+    run_dir_holder,
+)
 from traced_rl.train.schema import UNKNOWN_KEY, ConfigError, Schema, flatten
 
 __all__ = ["Launch", "prepare", "prepare_from_hydra", "CheckConfig", "RESUME_MAY_CHANGE", "resume_may_change",
@@ -190,6 +197,21 @@ class Launch:
             shutil.rmtree(files, ignore_errors=True)
 
     @contextlib.contextmanager
+    def hold(self) -> Iterator[None]:
+        """Hold the run dir for the body (:func:`~traced_rl.train.run_lock.hold_run_dir`):
+        if another process trains in it, this start's Hydra files go
+        (:meth:`discard_start`), the error names the holder, and the recipe exits with
+        status :data:`~traced_rl.train.run_lock.EXIT_IN_USE` (75), touching nothing else."""
+        with contextlib.ExitStack() as stack:
+            try:
+                stack.enter_context(hold_run_dir(self.run_dir))
+            except RunDirInUse as err:
+                self.discard_start()
+                log.error("%s", err)
+                raise SystemExit(EXIT_IN_USE) from None
+            yield
+
+    @contextlib.contextmanager
     def guard(self) -> Iterator[None]:
         """If the body fails and the run dir holds nothing but what Hydra wrote at the start
         (``hydra/``, the ``.log`` file), remove it: a failed start leaves no empty run dir."""
@@ -211,7 +233,7 @@ def _only_hydra_files(run_dir: Path) -> bool:
     if not run_dir.is_dir():
         return False
     for entry in run_dir.iterdir():
-        if entry.name == "hydra" or (entry.is_file() and entry.suffix == ".log"):
+        if entry.name in ("hydra", LOCK_NAME) or (entry.is_file() and entry.suffix == ".log"):
             continue
         if entry.is_dir() and not any(entry.rglob("*")):  # an empty metrics/ or checkpoints/
             continue
@@ -336,7 +358,9 @@ def prepare_from_hydra(cfg: DictConfig, schema: Schema) -> Launch:
 
 class CheckConfig(Callback):
     """Hydra callback (``hydra.callbacks.check``): checks the start before Hydra makes the run
-    dir; a bad one exits with status 2 and the problems on stderr, and no run dir is made.
+    dir; a bad one exits with status 2 and the problems on stderr, and no run dir is made; a
+    run dir that another process trains in, with status 75 (:mod:`~traced_rl.train.run_lock`),
+    before Hydra writes its files into it.
 
     Args:
         schema: ``"module:NAME"`` of the recipe's :class:`~traced_rl.train.schema.Schema`.
@@ -351,6 +375,11 @@ class CheckConfig(Callback):
         try:
             task = OmegaConf.to_container(OmegaConf.create(task), resolve=True)
             prepare(task, list(config.hydra.overrides.task), str(config.hydra.run.dir), load_schema(self.schema))
+            if (holder := run_dir_holder(config.hydra.run.dir)) is not None:  # before Hydra writes into it
+                raise RunDirInUse(Path(config.hydra.run.dir), holder)
+        except RunDirInUse as err:
+            print(f"error: {err}", file=sys.stderr)
+            raise SystemExit(EXIT_IN_USE) from None
         except (ConfigError, FileNotFoundError, ValueError) as err:
             unknown = isinstance(err, ConfigError) and any(f": {UNKNOWN_KEY}" in p for p in err.problems)
             print(f"error: {err}" + (f"\n{keys_hint()}" if unknown else ""), file=sys.stderr)
