@@ -121,3 +121,15 @@ def test_a_run_leaves_no_lock_and_a_failed_start_still_removes_its_dir(tmp_path)
     with pytest.raises(RuntimeError), Launch({}, fresh).hold(), Launch({}, fresh).guard():
         raise RuntimeError("build failed")  # the lock file is not a reason to keep the dir
     assert not fresh.exists()
+
+
+def test_a_file_system_without_locks_trains_with_a_warning(tmp_path, monkeypatch, caplog):
+    import errno
+
+    def no_locks(fd, op):
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(run_lock.fcntl, "flock", no_locks)
+    with caplog.at_level("WARNING", logger="traced_rl"), hold_run_dir(tmp_path):
+        assert run_dir_holder(tmp_path) is None and not (tmp_path / LOCK_NAME).exists()
+    assert "no file locks on this file system (" in caplog.text and "No locks available" in caplog.text

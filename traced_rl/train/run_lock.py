@@ -12,13 +12,16 @@ The lock is the kernel's (``fcntl.flock``): it goes with the process, so a run t
 (SIGKILL, a node that dies) leaves no stale lock behind, only a file that the next start
 takes over. The file says who holds it (pid, host, start time, command), for the error. It
 is removed on release, so a start leaves the run dir as it found it. Where ``fcntl`` is
-missing (Windows) nothing is locked. Over NFS, Linux maps ``flock`` to NFS locks.
+missing (Windows), or the run dir's file system has no locks, nothing is locked (with a
+warning for the latter). Over NFS, Linux maps ``flock`` to NFS locks.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
+import logging
 import os
 import socket
 import sys
@@ -30,6 +33,8 @@ try:
     import fcntl
 except ImportError:  # Windows: no locking
     fcntl = None  # type: ignore[assignment]
+
+log = logging.getLogger("traced_rl")
 
 __all__ = ["LOCK_NAME", "EXIT_IN_USE", "RunDirInUse", "hold_run_dir", "run_dir_holder"]
 
@@ -65,11 +70,19 @@ def _read(path: Path) -> dict:
         return {}
 
 
+class _NoLocks(Exception):
+    """The file system of the run dir has no ``flock`` (some FUSE and old NFS mounts)."""
+
+
 def _try_lock(fd: int) -> bool:
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
         return False
+    except OSError as err:
+        if err.errno in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL):
+            raise _NoLocks(str(err)) from err
+        raise
     return True
 
 
@@ -88,6 +101,8 @@ def run_dir_holder(run_dir: str | Path) -> dict | None:
             fcntl.flock(fd, fcntl.LOCK_UN)
             return None
         return _read(path)
+    except _NoLocks:
+        return None
     finally:
         os.close(fd)
 
@@ -103,7 +118,16 @@ def hold_run_dir(run_dir: str | Path) -> Iterator[None]:
     path = run_dir / LOCK_NAME
     while True:
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-        if not _try_lock(fd):
+        try:
+            locked = _try_lock(fd)
+        except _NoLocks as err:
+            os.close(fd)
+            path.unlink(missing_ok=True)
+            log.warning("%s: no file locks on this file system (%s); nothing stops a second run in this dir",
+                        run_dir, err)
+            yield
+            return
+        if not locked:
             os.close(fd)
             raise RunDirInUse(run_dir, _read(path))
         try:  # a holder that released meanwhile removed the file we locked: lock the new one
