@@ -1,0 +1,6 @@
+- algo=traced
+- seed=0
+- resume=auto
+- checkpoint.interval=2500
+- updates=7500
+- time_limit_minutes=10

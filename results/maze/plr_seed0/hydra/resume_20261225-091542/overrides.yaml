@@ -1,0 +1,6 @@
+- algo=plr
+- seed=0
+- resume=auto
+- checkpoint.interval=2500
+- updates=10000
+- time_limit_minutes=10
